@@ -1,0 +1,338 @@
+"""Configuration of the services: one pydantic model, loaded from one explicit TOML file.
+
+Nothing is merged from the environment or home directories. A wrong file fails at start with a
+message that names the field (``joints.2.upper_deg: ...``). Angles are written in degrees in the
+file (the ``_deg`` fields) and converted to radians here; nothing inside uses degrees.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from protocol.zenoh_config import ZenohSettings
+
+CAN_INTERFACES = (
+    "socketcan",
+    "virtual",
+    "pcan",
+    "kvaser",
+    "slcan",
+    "vector",
+    "ixxat",
+    "neovi",
+    "nican",
+    "serial",
+    "canalystii",
+    "gs_usb",
+    "systec",
+    "udp_multicast",
+    "seeedstudio",
+    "socketcand",
+    "etas",
+    "nixnet",
+    "cantact",
+    "usb2can",
+    "robotell",
+    "iscan",
+)
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; the message names the file and the field."""
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class SystemSettings(Strict):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] = "sim"
+
+
+class CanSettings(Strict):
+    """The python-can bus: any interface python-can knows, its channel and bitrate."""
+
+    interface: Literal[CAN_INTERFACES] = "virtual"  # type: ignore[valid-type]
+    channel: str = "trusbot"
+    bitrate: Annotated[int, Field(ge=10_000, le=1_000_000)] = 1_000_000
+    master_node_id: Annotated[int, Field(ge=1, le=127)] = 127
+    sdo_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
+
+
+class DriveSettings(Strict):
+    """Drive-side settings written at start and read back at enable (safety 3).
+
+    Option codes are CiA 402's: 0x605A quick stop (2 = quick-stop ramp, then switch on disabled),
+    0x605E fault reaction (2 = quick-stop ramp), 0x6007 abort connection (3 = quick stop).
+    """
+
+    configure_on_start: bool = True
+    quick_stop_option: Annotated[int, Field(ge=-32768, le=32767)] = 2
+    fault_reaction_option: Annotated[int, Field(ge=-32768, le=32767)] = 2
+    abort_connection_option: Annotated[int, Field(ge=0, le=3)] = 3
+    following_error_timeout_ms: Annotated[int, Field(ge=1, le=65535)] = 100
+    heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 50
+    """Each drive's heartbeat producer time (0x1017); loss after 3 periods (safety 4)."""
+    master_heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 50
+    """The master's heartbeat period, sent by the control loop."""
+    master_timeout_ms: Annotated[int, Field(ge=20, le=65535)] = 200
+    """The drives' consumer time for the master's heartbeat (0x1016); > master_heartbeat_ms."""
+    enable_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+
+    @model_validator(mode="after")
+    def _consumer_longer(self) -> DriveSettings:
+        if self.master_timeout_ms < 2 * self.master_heartbeat_ms:
+            raise ValueError(
+                f"master_timeout_ms ({self.master_timeout_ms}) must be at least twice "
+                f"master_heartbeat_ms ({self.master_heartbeat_ms})"
+            )
+        return self
+
+
+class _JointBase(Strict):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")]
+    node_id: Annotated[int, Field(ge=1, le=127)]
+    transport: Literal["can", "serial"] = "can"
+    serial_port: str | None = None
+    counts_per_rev: Annotated[int, Field(gt=0, le=1 << 24)] = 4096
+    """Encoder counts per motor revolution (after quadrature)."""
+    gear_ratio: Annotated[float, Field(gt=0.0, le=10_000.0)] = 100.0
+    """Motor revolutions per joint revolution (rotary) or per screw revolution (linear)."""
+    homing_method: Literal[17, 18, 35, 37] = 37
+    home_position: float = 0.0
+    """Joint position assigned at the home reference (deg or mm)."""
+    following_error_window: Annotated[float, Field(gt=0.0)] = 2.0
+    """Drive following-error window 0x6065 in joint units (deg or mm)."""
+    drive_limit_margin: Annotated[float, Field(ge=0.0)] = 2.0
+    """Drive software limits 0x607D sit this far (deg or mm) outside the service's limits."""
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> _JointBase:
+        lo, hi = self.lower_display, self.upper_display
+        if not lo < hi:
+            raise ValueError(f"joint {self.name}: lower limit {lo} must be below upper limit {hi}")
+        if not lo <= self.home_position <= hi:
+            raise ValueError(
+                f"joint {self.name}: home_position {self.home_position} outside [{lo}, {hi}]"
+            )
+        if self.transport == "serial" and not self.serial_port:
+            raise ValueError(f"joint {self.name}: transport 'serial' needs serial_port")
+        return self
+
+    # Display-unit accessors, overridden by the concrete kinds.
+    @property
+    def lower_display(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def upper_display(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def unit(self) -> str:
+        raise NotImplementedError
+
+    @property
+    def counts_per_unit(self) -> float:
+        """Encoder counts per joint unit (rad or mm)."""
+        raise NotImplementedError
+
+    @property
+    def to_internal(self) -> float:
+        """Factor from display unit (deg or mm) to internal unit (rad or mm)."""
+        raise NotImplementedError
+
+    @property
+    def lower(self) -> float:
+        return self.lower_display * self.to_internal
+
+    @property
+    def upper(self) -> float:
+        return self.upper_display * self.to_internal
+
+    @property
+    def max_velocity(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def max_accel(self) -> float:
+        raise NotImplementedError
+
+
+class RotaryJoint(_JointBase):
+    kind: Literal["rotary"] = "rotary"
+    lower_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
+    upper_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
+    max_velocity_deg_s: Annotated[float, Field(gt=0.0, le=360.0)] = 30.0
+    max_accel_deg_s2: Annotated[float, Field(gt=0.0, le=3600.0)] = 60.0
+
+    @property
+    def lower_display(self) -> float:
+        return self.lower_deg
+
+    @property
+    def upper_display(self) -> float:
+        return self.upper_deg
+
+    @property
+    def unit(self) -> str:
+        return "rad"
+
+    @property
+    def to_internal(self) -> float:
+        return math.pi / 180.0
+
+    @property
+    def counts_per_unit(self) -> float:
+        return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
+
+    @property
+    def max_velocity(self) -> float:
+        return math.radians(self.max_velocity_deg_s)
+
+    @property
+    def max_accel(self) -> float:
+        return math.radians(self.max_accel_deg_s2)
+
+
+class LinearJoint(_JointBase):
+    kind: Literal["linear"] = "linear"
+    lead_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
+    """Screw lead: mm of travel per screw revolution."""
+    lower_mm: Annotated[float, Field(ge=-1000.0, le=1000.0)]
+    upper_mm: Annotated[float, Field(ge=-1000.0, le=1000.0)]
+    max_velocity_mm_s: Annotated[float, Field(gt=0.0, le=500.0)] = 20.0
+    max_accel_mm_s2: Annotated[float, Field(gt=0.0, le=5000.0)] = 50.0
+
+    @property
+    def lower_display(self) -> float:
+        return self.lower_mm
+
+    @property
+    def upper_display(self) -> float:
+        return self.upper_mm
+
+    @property
+    def unit(self) -> str:
+        return "mm"
+
+    @property
+    def to_internal(self) -> float:
+        return 1.0
+
+    @property
+    def counts_per_unit(self) -> float:
+        return self.counts_per_rev * self.gear_ratio / self.lead_mm
+
+    @property
+    def max_velocity(self) -> float:
+        return self.max_velocity_mm_s
+
+    @property
+    def max_accel(self) -> float:
+        return self.max_accel_mm_s2
+
+
+Joint = Annotated[RotaryJoint | LinearJoint, Field(discriminator="kind")]
+
+
+class KinematicsSettings(Strict):
+    """TRUS robot model of DESIGN.md: T_R_P(q) = Ry(ry)·Rx(rx)·Tz(d)·Rz(rz)·T_flange."""
+
+    model: Literal["trus4"] = "trus4"
+    flange_translation_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    flange_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Extrinsic x-y-z rotation angles of T_flange, degrees."""
+
+
+class LoopSettings(Strict):
+    rate_hz: Annotated[float, Field(ge=10.0, le=1000.0)] = 100.0
+    state_publish_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 20.0
+    position_tolerance: Annotated[float, Field(gt=0.0)] = 0.05
+    """A move is done when every joint is within this of the goal (deg or mm)."""
+    settle_timeout_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.0
+
+
+class AuditSettings(Strict):
+    path: Path = Path("var/audit/robot.jsonl")
+
+
+class SimSettings(Strict):
+    """The embedded simulated drives (``--sim``)."""
+
+    seed: int = 1
+    encoder_noise_counts: Annotated[float, Field(ge=0.0, le=100.0)] = 0.0
+    tick_hz: Annotated[float, Field(ge=50.0, le=2000.0)] = 500.0
+
+
+class RobotConfig(Strict):
+    system: SystemSettings = SystemSettings()
+    zenoh: ZenohSettings = ZenohSettings(listen=["tcp/127.0.0.1:7447"])
+    can: CanSettings = CanSettings()
+    drive: DriveSettings = DriveSettings()
+    loop: LoopSettings = LoopSettings()
+    kinematics: KinematicsSettings = KinematicsSettings()
+    audit: AuditSettings = AuditSettings()
+    sim: SimSettings = SimSettings()
+    joints: Annotated[list[Joint], Field(min_length=1, max_length=16)]
+
+    @model_validator(mode="after")
+    def _unique(self) -> RobotConfig:
+        names = [j.name for j in self.joints]
+        ids = [j.node_id for j in self.joints]
+        if len(set(names)) != len(names):
+            raise ValueError(f"joint names must be unique, got {names}")
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"joint node_id values must be unique, got {ids}")
+        if self.can.master_node_id in ids:
+            raise ValueError(
+                f"can.master_node_id {self.can.master_node_id} is also a joint's node_id"
+            )
+        if self.kinematics.model == "trus4" and names != ["ry", "rx", "rz", "d"]:
+            raise ValueError(
+                f"kinematics model 'trus4' needs joints named ry, rx, rz, d in order, got {names}"
+            )
+        return self
+
+
+def _format(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors(include_url=False):
+        loc = ".".join(str(x) for x in e["loc"])
+        lines.append(f"  {loc or '<root>'}: {e['msg']} (got {e.get('input')!r:.80})")
+    return "\n".join(lines)
+
+
+def parse_config(data: dict[str, object], source: str = "<config>") -> RobotConfig:
+    try:
+        return RobotConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(f"invalid configuration {source}:\n{_format(err)}") from None
+
+
+def load_config(path: Path) -> RobotConfig:
+    """Load and validate one TOML file; errors name the file and the field."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration {path}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"invalid TOML in {path}: {exc}") from None
+    return parse_config(data, str(path))
+
+
+def default_sim_text() -> str:
+    return resources.files("daemon").joinpath("sim.toml").read_text()
+
+
+def default_sim_config() -> RobotConfig:
+    """The embedded configuration of ``--sim``."""
+    return parse_config(tomllib.loads(default_sim_text()), "<embedded sim.toml>")

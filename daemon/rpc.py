@@ -1,0 +1,150 @@
+"""Serve commands as zenoh queryables, one exact key and one worker thread per command.
+
+The zenoh callback only puts the query in a queue (never call zenoh from a zenoh callback); the
+worker decodes the request, runs the handler and replies. A slow command therefore never delays
+another one: ``stop`` has its own lane and is answered while ``home`` is still running.
+A query whose key expression is not exactly the command's key (a wildcard selector such as
+``robot/cmd/*``) gets an error reply and runs nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+from pydantic import BaseModel
+
+from protocol.codec import decode, encode, encoding_of
+from protocol.errors import BusyError, InternalError, InvalidArgumentError, TrusbotError
+from protocol.messages import ErrorReply
+
+log = logging.getLogger(__name__)
+
+QUEUE_DEPTH = 32
+
+
+@dataclass(frozen=True)
+class Command:
+    """One command: its key, request model and handler ``fn(request) -> reply model``."""
+
+    key: str
+    request_model: type[BaseModel]
+    fn: Callable[[Any], BaseModel]
+
+
+class CommandServer:
+    """Declares one queryable per command; ``close()`` undeclares them and joins the workers."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        commands: list[Command],
+        on_error: Callable[[str, TrusbotError], None] | None = None,
+    ) -> None:
+        self._session = session
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._queryables: list[zenoh.Queryable[None]] = []
+        self._threads: list[threading.Thread] = []
+        self._busy_q: queue.Queue[zenoh.Query] = queue.Queue()
+        for cmd in commands:
+            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
+            self._queryables.append(
+                session.declare_queryable(cmd.key, self._enqueue(q), complete=True)
+            )
+            t = threading.Thread(
+                target=self._serve,
+                args=(cmd, q),
+                name=f"cmd-{cmd.key.rsplit('/', 1)[-1]}",
+                daemon=True,
+            )
+            t.start()
+            self._threads.append(t)
+        t = threading.Thread(target=self._reject_busy, name="cmd-busy", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _enqueue(self, q: queue.Queue[zenoh.Query]) -> Callable[[zenoh.Query], None]:
+        def put(query: zenoh.Query) -> None:
+            try:
+                q.put_nowait(query)
+            except queue.Full:
+                self._busy_q.put(query)
+
+        return put
+
+    @staticmethod
+    def _reply_error(query: zenoh.Query, err: TrusbotError) -> None:
+        body = ErrorReply(code=err.code, message=err.message, details=_jsonable(err.details))
+        query.reply_err(encode(body), encoding=encoding_of(ErrorReply))
+
+    def _reject_busy(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query = self._busy_q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:
+                self._reply_error(query, BusyError("command queue full, try again"))
+
+    def _serve(self, cmd: Command, q: queue.Queue[zenoh.Query]) -> None:
+        while not self._stop.is_set():
+            try:
+                query = q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:
+                self._answer(cmd, query)
+
+    def _answer(self, cmd: Command, query: zenoh.Query) -> None:
+        try:
+            selector = str(query.key_expr)
+            if selector != cmd.key:
+                raise InvalidArgumentError(
+                    f"selector {selector!r} is not the exact command key {cmd.key!r}; "
+                    "commands answer only their exact key, wildcards are refused",
+                    {"field": "key_expr", "selector": selector},
+                )
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            request = decode(payload, cmd.request_model)
+            reply = cmd.fn(request)
+        except TrusbotError as err:
+            if self._on_error is not None:
+                self._on_error(cmd.key, err)
+            self._reply_error(query, err)
+            return
+        except Exception as exc:
+            log.exception("command %s failed", cmd.key)
+            err = InternalError(f"{type(exc).__name__}: {exc}")
+            if self._on_error is not None:
+                self._on_error(cmd.key, err)
+            self._reply_error(query, err)
+            return
+        query.reply(cmd.key, encode(reply), encoding=encoding_of(reply))
+
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        for qa in self._queryables:
+            qa.undeclare()
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+    def __enter__(self) -> CommandServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _jsonable(details: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in details.items():
+        out[k] = v if isinstance(v, str | int | float | bool | list | dict | None) else repr(v)
+    return out

@@ -1,0 +1,71 @@
+"""A python-can bus from config, wrapped in a canopen network that reports every failure.
+
+canopen's ``MessageListener`` logs and swallows exceptions raised in subscriber callbacks, and
+python-can's ``Notifier`` kills its receive thread on a bus error unless a listener handles it.
+Either would leave the robot moving blind, so :class:`SupervisedNetwork` turns both into a call of
+``on_error`` (the robot service sends the robot to FAULT from there; DESIGN.md safety 14).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import can
+import canopen
+
+log = logging.getLogger(__name__)
+
+ErrorHandler = Callable[[str, BaseException], None]
+
+
+class _ReceiveErrorListener(can.Listener):
+    """Handles exceptions of the notifier's receive thread (``bus.recv`` raising)."""
+
+    def __init__(self, on_error: ErrorHandler) -> None:
+        self._on_error = on_error
+
+    def on_message_received(self, msg: can.Message) -> None:
+        return None
+
+    def on_error(self, exc: Exception) -> None:
+        self._on_error("can receive thread", exc)
+
+    def stop(self) -> None:
+        return None
+
+
+class SupervisedNetwork(canopen.Network):  # type: ignore[misc]
+    """canopen network whose callback and receive-thread exceptions reach ``on_error``."""
+
+    def __init__(self, on_error: ErrorHandler) -> None:
+        super().__init__()
+        self._on_error = on_error
+        self.listeners.append(_ReceiveErrorListener(on_error))
+
+    def notify(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        try:
+            super().notify(can_id, data, timestamp)
+        except Exception as exc:
+            log.exception("callback for CAN id 0x%03X failed", can_id)
+            self._on_error(f"callback for CAN id 0x{can_id:03X}", exc)
+
+
+def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
+    """Open a python-can bus by interface name (imported only when chosen, by python-can)."""
+    kwargs: dict[str, object] = {"interface": interface, "channel": channel}
+    if interface not in ("virtual", "socketcan", "udp_multicast", "socketcand"):
+        kwargs["bitrate"] = bitrate
+    if interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    return can.Bus(**kwargs)
+
+
+def open_network(
+    interface: str, channel: str, bitrate: int, on_error: ErrorHandler
+) -> SupervisedNetwork:
+    """A connected :class:`SupervisedNetwork` on a new bus; ``disconnect()`` closes both."""
+    net = SupervisedNetwork(on_error)
+    net.bus = open_bus(interface, channel, bitrate)
+    net.connect()
+    return net

@@ -1,0 +1,179 @@
+"""Pydantic models of every request, reply, state and event on the wire.
+
+Units are the service's internal ones: radians for the rotary joints (ry, rx, rz), millimetres
+for the translation d and for poses. The CLI converts degrees at the edge.
+
+Every model forbids extra fields and non-finite numbers, so a malformed request is refused
+before it reaches the robot, with the offending field named.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from protocol.errors import ErrorCode
+
+ClientId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Message(BaseModel):
+    """Base of every wire model: strict, closed, finite."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class Request(Message):
+    """Base of every command request. ``client`` names the commanding client (audit, watchdog)."""
+
+    client: ClientId = "anonymous"
+
+
+class EmptyRequest(Request):
+    """enable, disable, stop, clear_fault, state."""
+
+
+class HomeRequest(Request):
+    """Home all axes with the homing method of each joint's config."""
+
+    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 30.0
+
+
+class MoveJointsRequest(Request):
+    """Absolute joint-space move; ``q`` = (ry, rx, rz, d) in rad, rad, rad, mm."""
+
+    q: Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+
+
+class MovePoseRequest(Request):
+    """Absolute move to a probe pose ``T_R_P`` (4x4, mm) solved by inverse kinematics."""
+
+    T_R_P: Annotated[
+        list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]],
+        Field(min_length=4, max_length=4),
+    ]
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+
+
+class SetInterlockRequest(Request):
+    needle_inserted: bool
+
+
+class RobotMode(StrEnum):
+    """The robot service's own state (not a drive's CiA 402 state)."""
+
+    STARTING = "starting"  # drives not all read yet: enable refused (safety 12)
+    DISABLED = "disabled"
+    ENABLED = "enabled"  # powered, holding position
+    HOMING = "homing"
+    MOVING = "moving"
+    STOPPED = "stopped"  # stop latched until clear_fault (safety 11)
+    FAULT = "fault"  # latched until clear_fault (safety 7)
+
+
+class DriveState(Message):
+    node_id: int
+    cia402_state: str
+    statusword: int
+    mode_display: int
+    following_error_counts: int
+    heartbeat_age_s: float | None
+    online: bool
+    emcy_code: int | None = None
+
+
+class JointState(Message):
+    name: str
+    unit: str  # "rad" or "mm"
+    position: float
+    velocity: float
+    setpoint: float
+    lower_limit: float
+    upper_limit: float
+    homed: bool
+    drive: DriveState
+
+
+class FaultInfo(Message):
+    source: str
+    code: int | None
+    message: str
+    wall_time: float
+
+
+class Interlocks(Message):
+    needle_inserted: bool = False
+
+
+class MotionProgress(Message):
+    move_id: int
+    kind: str  # "move" or "home"
+    goal: list[float]
+    fraction: float
+    elapsed_s: float
+    duration_s: float
+
+
+class RobotState(Message):
+    system: str
+    seq: int
+    mono_time: float
+    wall_time: float
+    mode: RobotMode
+    homed: bool
+    joints: list[JointState]
+    interlocks: Interlocks
+    faults: list[FaultInfo]
+    motion: MotionProgress | None = None
+    last_motion: dict[str, Any] | None = None
+    """How the last move or homing ended: move_id, kind, result (done, held, stopped, fault)."""
+    commander: str | None = None
+    T_R_P: list[list[float]] | None = None
+    loop_rate_hz: float
+    loop_overruns: int
+
+
+class CommandReply(Message):
+    """Reply to a command that changes state: what was done and the state right after."""
+
+    command: str
+    message: str
+    state: RobotState
+    move_id: int | None = None
+    duration_s: float | None = None
+
+
+class Event(Message):
+    """Published on ``robot/event`` and written to the audit log."""
+
+    seq: int
+    mono_time: float
+    wall_time: float
+    kind: str  # command, rejection, state, fault, emcy, ...
+    message: str
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+class ErrorReply(Message):
+    code: ErrorCode
+    message: str
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+REQUEST_MODELS: dict[str, type[Request]] = {
+    "enable": EmptyRequest,
+    "disable": EmptyRequest,
+    "home": HomeRequest,
+    "move_joints": MoveJointsRequest,
+    "move_pose": MovePoseRequest,
+    "stop": EmptyRequest,
+    "clear_fault": EmptyRequest,
+    "set_interlock": SetInterlockRequest,
+    "state": EmptyRequest,
+}

@@ -1,0 +1,55 @@
+"""The one helper that builds zenoh configurations (DESIGN.md: peer mode, explicit loopback
+endpoints, multicast and gossip scouting off)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+_ENDPOINT_PROTOCOLS = ("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/", "ws/")
+
+
+class ZenohSettings(BaseModel):
+    """Where a session listens and connects; endpoints: zenoh locators (``tcp/127.0.0.1:7447``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = Field(default_factory=list)
+    connect: list[str] = Field(default_factory=list)
+    config_file: Path | None = None
+    """A zenoh JSON5 config merged first (ACL, TLS, users); the fields above override it."""
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, value: list[str]) -> list[str]:
+        for ep in value:
+            if not ep.startswith(_ENDPOINT_PROTOCOLS):
+                raise ValueError(
+                    f"endpoint {ep!r} must start with one of {', '.join(_ENDPOINT_PROTOCOLS)}"
+                )
+        return value
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """A ``zenoh.Config`` for ``settings``, scouting off so nothing is found by accident."""
+    conf = (
+        zenoh.Config.from_file(str(settings.config_file))
+        if settings.config_file is not None
+        else zenoh.Config()
+    )
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return conf
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a session; callers must use it as a context manager (``with open_session(s) as z``)."""
+    return zenoh.open(zenoh_config(settings))

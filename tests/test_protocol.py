@@ -1,0 +1,76 @@
+"""The wire contract: codec errors name the field; keys refuse wildcards and bad chunks."""
+
+from __future__ import annotations
+
+import pytest
+
+from protocol.codec import MAX_PAYLOAD_BYTES, decode, encode, encoding_of
+from protocol.errors import ErrorCode, InvalidArgumentError, OutOfLimitsError, error_for
+from protocol.keys import Keys, is_wildcard
+from protocol.messages import EmptyRequest, MoveJointsRequest, SetInterlockRequest
+
+
+@pytest.mark.parametrize(
+    ("payload", "field"),
+    [
+        (b'{"q": [NaN, 0, 0, 0]}', "q.0"),
+        (b'{"q": [Infinity, 0, 0, 0]}', "q.0"),
+        (b'{"q": [1e400, 0, 0, 0]}', "q.0"),
+        (b'{"q": ["1", 0, 0, 0]}', "q.0"),
+        (b'{"q": [0, 0, 0, 0], "extra": 1}', "extra"),
+        (b'{"q": [0, 0, 0, 0], "speed_scale": 2}', "speed_scale"),
+        (b'{"q": [0, 0, 0, 0], "client": "a/b"}', "client"),
+        (b"{}", "q"),
+    ],
+)
+def test_bad_move_requests_name_the_field(payload: bytes, field: str) -> None:
+    with pytest.raises(InvalidArgumentError) as ei:
+        decode(payload, MoveJointsRequest)
+    assert field in ei.value.details["fields"]
+    assert f"'{field}'" in ei.value.message
+
+
+@pytest.mark.parametrize("payload", [b"{", b"\xff\xfe", b"[1, 2]", b"null", b'"x"'])
+def test_malformed_json_is_invalid_argument(payload: bytes) -> None:
+    with pytest.raises(InvalidArgumentError):
+        decode(payload, EmptyRequest)
+
+
+def test_huge_payload_refused_before_parsing() -> None:
+    with pytest.raises(InvalidArgumentError, match="exceeds the limit"):
+        decode(b" " * (MAX_PAYLOAD_BYTES + 1), EmptyRequest)
+
+
+def test_bool_is_not_coerced_from_string() -> None:
+    with pytest.raises(InvalidArgumentError, match="needle_inserted"):
+        decode(b'{"needle_inserted": "yes"}', SetInterlockRequest)
+
+
+def test_round_trip_and_encoding() -> None:
+    req = MoveJointsRequest(client="ws1", q=[0.1, -0.2, 0.3, 12.5], speed_scale=0.5)
+    assert decode(encode(req), MoveJointsRequest) == req
+    assert encoding_of(req) == "application/json;trusbot.v1.MoveJointsRequest"
+    assert decode(None, EmptyRequest) == EmptyRequest()
+
+
+def test_keys() -> None:
+    k = Keys("lab1")
+    assert k.robot_cmd("stop") == "trusbot/v1/lab1/robot/cmd/stop"
+    assert k.robot_state == "trusbot/v1/lab1/robot/state"
+    assert k.job_progress("j7") == "trusbot/v1/lab1/guidance/job/j7/progress"
+    assert k.sim("drive", "3") == "trusbot/v1/lab1/sim/drive/3"
+    for bad in ("*", "**", "a/b", "", "$*"):
+        with pytest.raises(ValueError, match="not a valid key chunk"):
+            k.robot_cmd(bad)
+    with pytest.raises(ValueError, match="system"):
+        Keys("a*")
+    assert is_wildcard("trusbot/v1/sim/robot/cmd/*")
+    assert not is_wildcard(k.robot_cmd("stop"))
+
+
+def test_error_for_maps_codes_to_classes() -> None:
+    err = error_for(ErrorCode.OUT_OF_LIMITS, "too far", {"joint": "rx"})
+    assert isinstance(err, OutOfLimitsError)
+    assert err.code is ErrorCode.OUT_OF_LIMITS
+    assert err.details == {"joint": "rx"}
+    assert str(err) == "out_of_limits: too far"
