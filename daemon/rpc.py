@@ -20,7 +20,14 @@ import zenoh
 from pydantic import BaseModel
 
 from protocol.codec import decode, encode, encoding_of
-from protocol.errors import BusyError, InternalError, InvalidArgumentError, TrusbotError
+from protocol.keys import is_wildcard
+from protocol.errors import (
+    BusyError,
+    InternalError,
+    InvalidArgumentError,
+    NotFoundError,
+    TrusbotError,
+)
 from protocol.messages import ErrorReply
 
 log = logging.getLogger(__name__)
@@ -68,6 +75,45 @@ class CommandServer:
         t = threading.Thread(target=self._reject_busy, name="cmd-busy", daemon=True)
         t.start()
         self._threads.append(t)
+
+    def add_catch_all(self, pattern: str, known: set[str]) -> None:
+        """Answer queries on ``pattern`` (e.g. ``.../robot/cmd/*``) that name no known command
+        with NOT_FOUND; known exact keys are left to their own queryable."""
+
+        def serve(query: zenoh.Query) -> None:
+            key = str(query.key_expr)
+            if key in known:
+                return
+            if is_wildcard(key):
+                err: TrusbotError = InvalidArgumentError(
+                    f"selector {key!r} is a wildcard; commands answer only their exact key",
+                    {"field": "key_expr", "selector": key},
+                )
+            else:
+                names = ", ".join(sorted(k.rsplit("/", 1)[-1] for k in known))
+                err = NotFoundError(
+                    f"unknown command {key.rsplit('/', 1)[-1]!r}; commands are: {names}",
+                    {"field": "key_expr", "selector": key},
+                )
+            if self._on_error is not None:
+                self._on_error(key, err)
+            self._reply_error(query, err)
+
+        q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
+        self._queryables.append(self._session.declare_queryable(pattern, self._enqueue(q)))
+        t = threading.Thread(target=self._drain, args=(q, serve), name="cmd-unknown",
+                             daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _drain(self, q: queue.Queue[zenoh.Query], serve: Callable[[zenoh.Query], None]) -> None:
+        while not self._stop.is_set():
+            try:
+                query = q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            with query:
+                serve(query)
 
     def _enqueue(self, q: queue.Queue[zenoh.Query]) -> Callable[[zenoh.Query], None]:
         def put(query: zenoh.Query) -> None:

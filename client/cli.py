@@ -1,0 +1,278 @@
+"""The ``trusbot`` command line: services, the robot client and the simulators.
+
+Degrees and millimetres on the command line; radians and millimetres on the wire.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from contextlib import contextmanager
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
+from protocol.client import RobotClient
+from protocol.errors import TrusbotError
+from protocol.messages import RobotState
+from protocol.zenoh_config import ZenohSettings, open_session
+
+app = typer.Typer(help="trusbot: TRUS robot control and image guidance.", no_args_is_help=True,
+                  pretty_exceptions_enable=False)
+robot_app = typer.Typer(help="Command the robot service.", no_args_is_help=True)
+sim_app = typer.Typer(help="Simulators.", no_args_is_help=True)
+app.add_typer(robot_app, name="robot")
+app.add_typer(sim_app, name="sim")
+console = Console()
+err_console = Console(stderr=True)
+
+ConnectOpt = Annotated[
+    list[str] | None,
+    typer.Option("--connect", "-e", help="zenoh endpoint of the services (repeatable)."),
+]
+SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key expressions.")]
+DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _load(config: Path | None, sim: bool) -> RobotConfig:
+    if config is None and not sim:
+        err_console.print("error: give --config FILE, or --sim for the embedded simulation")
+        raise typer.Exit(2)
+    try:
+        return load_config(config) if config is not None else default_sim_config()
+    except ConfigError as exc:
+        err_console.print(f"error: {exc}")
+        raise typer.Exit(2) from None
+
+
+@app.command()
+def robotd(
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
+    sim: Annotated[bool, typer.Option("--sim", help="Run on simulated drives.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run the robot service (owns the drives, the control loop and the safety supervisor)."""
+    from daemon.launch import run_robot
+
+    _setup_logging(verbose)
+    run_robot(_load(config, sim), sim=sim, demo=False)
+
+
+@app.command()
+def up(
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
+    sim: Annotated[bool, typer.Option("--sim", help="Run on the embedded simulator.")] = False,
+    demo: Annotated[bool, typer.Option(
+        "--demo", help="Run the scripted demo against the services, then exit.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Start every service (and with --sim the simulated world) on this machine."""
+    from daemon.launch import run_robot
+
+    _setup_logging(verbose)
+    code = run_robot(_load(config, sim), sim=sim, demo=demo)
+    raise typer.Exit(code)
+
+
+# ------------------------------------------------------------------------- robot client
+@contextmanager
+def _client(connect: list[str] | None, system: str, timeout_s: float = 5.0):  # type: ignore[no-untyped-def]
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    with open_session(settings) as session:
+        yield RobotClient(session, system=system, client_id="cli", timeout_s=timeout_s)
+
+
+def _fail(exc: TrusbotError) -> None:
+    err_console.print(f"[red]error[/red] {exc.code.value}: {exc.message}")
+    raise typer.Exit(1)
+
+
+def _fmt(value: float, unit: str) -> str:
+    return f"{math.degrees(value):8.3f}°" if unit == "rad" else f"{value:8.3f} mm"
+
+
+def print_state(st: RobotState) -> None:
+    table = Table(title=f"robot {st.system}: {st.mode.value}"
+                  f"{'' if st.homed else ' (not homed)'}")
+    for col in ("joint", "position", "setpoint", "limits", "homed", "drive (CiA 402)",
+                "node", "heartbeat", "EMCY"):
+        table.add_column(col)
+    for j in st.joints:
+        d = j.drive
+        hb = "lost" if not d.online else f"{(d.heartbeat_age_s or 0) * 1e3:.0f} ms"
+        table.add_row(
+            j.name, _fmt(j.position, j.unit), _fmt(j.setpoint, j.unit),
+            f"[{_fmt(j.lower_limit, j.unit).strip()}, {_fmt(j.upper_limit, j.unit).strip()}]",
+            "yes" if j.homed else "no", d.cia402_state, str(d.node_id), hb,
+            f"0x{d.emcy_code:04X}" if d.emcy_code else "-",
+        )
+    console.print(table)
+    console.print(f"needle inserted: {'ON' if st.interlocks.needle_inserted else 'off'}"
+                  f"   commander: {st.commander or '-'}   loop overruns: {st.loop_overruns}")
+    for f in st.faults:
+        console.print(f"[red]fault[/red] {f.source}: {f.message}")
+    if st.motion is not None:
+        console.print(f"{st.motion.kind} {st.motion.move_id}: {st.motion.fraction * 100:.0f} %")
+
+
+def _follow(c: RobotClient, move_id: int) -> None:
+    def show(st: RobotState) -> None:
+        if st.motion is not None:
+            pos = "  ".join(f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints)
+            console.print(f"\r{st.motion.kind} {move_id}: {st.motion.fraction * 100:5.1f} %  {pos}",
+                          end="")
+
+    try:
+        st = c.wait_motion(move_id, timeout_s=120.0, on_progress=show)
+    finally:
+        console.print()
+    result = (st.last_motion or {}).get("result", "done")
+    if result != "done":
+        err_console.print(f"[red]{st.motion.kind if st.motion else 'motion'} {move_id} "
+                          f"ended: {result}[/red]")
+        raise typer.Exit(1)
+    console.print(f"reached: " + "  ".join(
+        f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints))
+
+
+@robot_app.command("status")
+def robot_status(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    """Joints, drive states, faults and interlocks."""
+    try:
+        with _client(connect, system) as c:
+            print_state(c.state())
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("enable")
+def robot_enable(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    try:
+        with _client(connect, system) as c:
+            print_state(c.enable().state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("disable")
+def robot_disable(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    try:
+        with _client(connect, system) as c:
+            print_state(c.disable().state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("home")
+def robot_home(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    """Home every axis with its configured method; waits until done."""
+    try:
+        with _client(connect, system) as c:
+            r = c.home()
+            assert r.move_id is not None
+            _follow(c, r.move_id)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("move")
+def robot_move(
+    joints: Annotated[tuple[float, float, float, float], typer.Option(
+        "--joints", help="RY RX RZ (degrees) D (mm).")],
+    speed: Annotated[float, typer.Option(help="Fraction of the velocity limits, (0, 1].")] = 1.0,
+    no_wait: Annotated[bool, typer.Option("--no-wait", help="Return once started.")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Move to absolute joint positions; shows progress until the target is reached."""
+    ry, rx, rz, d = joints
+    q = [math.radians(ry), math.radians(rx), math.radians(rz), d]
+    try:
+        with _client(connect, system) as c:
+            r = c.move_joints(q, speed_scale=speed)
+            assert r.move_id is not None
+            console.print(f"move {r.move_id} started, {r.duration_s:.2f} s")
+            if not no_wait:
+                _follow(c, r.move_id)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("stop")
+def robot_stop(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    """Quick-stop every drive; latched until clear-fault."""
+    try:
+        with _client(connect, system) as c:
+            print_state(c.stop().state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@robot_app.command("clear-fault")
+def robot_clear_fault(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
+    try:
+        with _client(connect, system) as c:
+            print_state(c.clear_fault().state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+class OnOff(StrEnum):
+    on = "on"
+    off = "off"
+
+
+@robot_app.command("interlock")
+def robot_interlock(
+    needle_inserted: Annotated[OnOff, typer.Option("--needle-inserted")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Set the needle-inserted interlock: while on, motion that moves the guide is refused."""
+    try:
+        with _client(connect, system) as c:
+            print_state(c.set_interlock(needle_inserted is OnOff.on).state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+# ------------------------------------------------------------------------- simulators
+@sim_app.command("drive")
+def sim_drive(
+    node: Annotated[int, typer.Option("--node", min=1, max=127)],
+    channel: Annotated[str, typer.Option("--channel")] = "vcan0",
+    interface: Annotated[str, typer.Option("--interface")] = "socketcan",
+    seed: Annotated[int, typer.Option("--seed")] = 1,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run one simulated CiA 402 drive on a CAN bus until interrupted."""
+    from simulators.cia402 import run_drive
+
+    _setup_logging(verbose)
+    run_drive(node_id=node, interface=interface, channel=channel, seed=seed)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    time.sleep(0)
+    main()

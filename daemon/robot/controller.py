@@ -1,0 +1,754 @@
+"""The robot controller: control loop, safety supervisor and the commands of the robot service.
+
+One loop thread runs at a fixed rate (``loop.rate_hz``). Each cycle it
+
+1. checks every drive's heartbeat (silent for 3 periods → FAULT, safety 4) and 402 state (a
+   drive in FAULT, or one that left OPERATION ENABLED on its own → FAULT, safety 7),
+2. advances the active trajectory (velocity/acceleration-limited, safety 2; held when the
+   commanding client's watchdog expires, safety 6) and checks each step against the limits,
+3. sends every drive's RPDO (controlword + target), then SYNC, and the master heartbeat at its
+   period — so a hung loop stops the drives through their heartbeat consumers (safety 5).
+
+Commands run on the command threads and take ``_lock`` only for short sections; ``stop`` sends
+the quick-stop controlwords itself, without waiting for the loop (safety 11).
+
+Robot modes (``RobotMode``): STARTING → DISABLED ⇄ ENABLED ⇄ MOVING/HOMING; any → STOPPED
+(stop, latched) or FAULT (latched); both left only by ``clear_fault`` (to DISABLED).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import statistics
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calib.kinematics import (
+    JointLimitError,
+    JointLimits,
+    TrusKinematics,
+    TrusKinematicsParams,
+    UnreachablePoseError,
+)
+from daemon.config import RobotConfig
+from daemon.robot.events import EventSink
+from daemon.robot.trajectory import JointTrajectory
+from drivers.axis import Axis
+from drivers.can_bus import SupervisedNetwork, open_network
+from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
+from drivers.drive import Cia402Drive, DriveLimits, DriveSetup
+from drivers.errors import DriverError, LimitMismatchError
+from protocol.errors import (
+    BusyError,
+    FaultError,
+    InterlockError,
+    InvalidArgumentError,
+    OutOfLimitsError,
+    WrongStateError,
+)
+from protocol.messages import (
+    DriveState,
+    FaultInfo,
+    Interlocks,
+    JointState,
+    MotionProgress,
+    RobotMode,
+    RobotState,
+)
+
+log = logging.getLogger(__name__)
+
+EDS_PATH = Path(__file__).resolve().parents[2] / "simulators" / "cia402" / "trusbot_drive.eds"
+SYNC_COB_ID = 0x080
+HEARTBEAT_LOSS_PERIODS = 3
+STEP_TOLERANCE = 1.05  # a step may exceed v_max·dt by 5 % (float rounding of counts) before FAULT
+
+
+@dataclass
+class Motion:
+    move_id: int
+    kind: str  # "move" or "home"
+    goal: np.ndarray
+    trajectory: JointTrajectory | None
+    start: float
+    client: str
+    watchdog_s: float
+    deadline: float
+    held: bool = False
+    hold_time: float = 0.0
+    t_traj: float = 0.0  # trajectory time: nominal periods sent so far
+
+
+@dataclass
+class LoopStats:
+    periods: deque[float] = field(default_factory=lambda: deque(maxlen=5000))
+    overruns: int = 0
+
+    def jitter_ms(self, nominal_s: float) -> dict[str, float]:
+        if len(self.periods) < 10:
+            return {}
+        dev = sorted(abs(p - nominal_s) * 1e3 for p in self.periods)
+        return {
+            "p50": statistics.median(dev),
+            "p99": dev[min(len(dev) - 1, int(0.99 * len(dev)))],
+            "max": dev[-1],
+        }
+
+
+class RobotController:
+    """Owns the CAN network, the drives, the loop and the robot's safety state."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        events: EventSink,
+        eds: Path = EDS_PATH,
+        network: SupervisedNetwork | None = None,
+    ) -> None:
+        self.config = config
+        self.events = events
+        self._lock = threading.RLock()
+        self._mode = RobotMode.STARTING
+        self._faults: list[FaultInfo] = []
+        self._interlocks = Interlocks()
+        self._motion: Motion | None = None
+        self._last_motion: dict[str, Any] | None = None
+        self._move_seq = 0
+        self._seq = 0
+        self._commander: str | None = None
+        self._stop_evt = threading.Event()
+        self._closed = False
+        self.stats = LoopStats()
+        self._period = 1.0 / config.loop.rate_hz
+        self._hb_period = config.drive.master_heartbeat_ms / 1000.0
+        self._last_step: tuple[np.ndarray, float] | None = None
+        self.on_state: Callable[[RobotState], None] | None = None
+        self.network = network or open_network(
+            config.can.interface, config.can.channel, config.can.bitrate, self._library_error
+        )
+        self.axes: list[Axis] = []
+        for j in config.joints:
+            drive = Cia402Drive(self.network, j.node_id, eds, j.name, on_emcy=self._on_emcy)
+            drive.node.sdo.RESPONSE_TIMEOUT = config.can.sdo_timeout_s
+            self.axes.append(
+                Axis(
+                    name=j.name, unit=j.unit, counts_per_unit=j.counts_per_unit,
+                    lower=j.lower, upper=j.upper, max_velocity=j.max_velocity,
+                    max_accel=j.max_accel, display_factor=1.0 / j.to_internal, drive=drive,
+                )
+            )
+        k = config.kinematics
+        T_flange = np.eye(4)
+        T_flange[:3, :3] = Rotation.from_euler("xyz", k.flange_rotation_deg, degrees=True).as_matrix()
+        T_flange[:3, 3] = k.flange_translation_mm
+        self.kinematics = TrusKinematics(TrusKinematicsParams(T_flange=T_flange))
+        self._setpoint = np.zeros(len(self.axes))
+        self._loop_thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
+
+    # ================================================================= life cycle
+    def start(self) -> None:
+        """Start the loop, then bring the drives up disabled and read every state (safety 12)."""
+        self._loop_thread.start()
+        self.events.emit("state", "robot service starting", mode=self._mode.value)
+        try:
+            self._bring_up()
+        except (DriverError, TransitionRefusedError, ValueError) as exc:
+            self._fault("start-up", None, f"drive bring-up failed: {exc}")
+            return
+        with self._lock:
+            if self._mode is RobotMode.STARTING:
+                self._set_mode(RobotMode.DISABLED, "all drives read and disabled")
+
+    def _bring_up(self) -> None:
+        for ax in self.axes:
+            snap = ax.drive.read_snapshot()
+            self.events.emit(
+                "state", f"{ax.name}: drive found in {snap.state.value}",
+                node_id=ax.drive.node_id, statusword=snap.statusword,
+            )
+            if self.config.drive.configure_on_start:
+                ax.drive.configure(self._setup_for(ax), timeout_s=2.0)
+        deadline = time.monotonic() + 2.0
+        while any(ax.drive.feedback is None for ax in self.axes):
+            if time.monotonic() > deadline:
+                missing = [ax.name for ax in self.axes if ax.drive.feedback is None]
+                raise DriverError(f"no process data from {', '.join(missing)}")
+            time.sleep(0.005)
+        for ax in self.axes:
+            if ax.drive.state() not in (State.SWITCH_ON_DISABLED, State.FAULT):
+                ax.drive.transition_to(State.SWITCH_ON_DISABLED, timeout_s=1.0)
+            pos = ax.position()
+            assert pos is not None
+            ax.drive.target_counts = ax.drive.feedback.position_counts  # type: ignore[union-attr]
+            if ax.drive.state() is State.FAULT:
+                self._fault(ax.name, None, f"{ax.name}: drive is in FAULT at start-up")
+
+    def expected_limits(self, ax: Axis) -> DriveLimits:
+        j = self._joint_cfg(ax.name)
+        d = self.config.drive
+        margin = j.drive_limit_margin * j.to_internal
+        return DriveLimits(
+            software_limit_min=ax.to_counts(ax.lower - margin),
+            software_limit_max=ax.to_counts(ax.upper + margin),
+            max_profile_velocity=max(1, round(ax.max_velocity * ax.counts_per_unit * 1.1)),
+            following_error_window=max(
+                1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)),
+            following_error_timeout_ms=d.following_error_timeout_ms,
+            quick_stop_deceleration=max(1, round(ax.max_accel * 4 * ax.counts_per_unit)),
+            quick_stop_option=d.quick_stop_option,
+            fault_reaction_option=d.fault_reaction_option,
+            abort_connection_option=d.abort_connection_option,
+            consumer_heartbeat=(self.config.can.master_node_id << 16) | d.master_timeout_ms,
+            producer_heartbeat_ms=d.heartbeat_ms,
+        )
+
+    def _setup_for(self, ax: Axis) -> DriveSetup:
+        j = self._joint_cfg(ax.name)
+        return DriveSetup(
+            limits=self.expected_limits(ax),
+            profile_acceleration=max(1, round(ax.max_accel * ax.counts_per_unit * 1.1)),
+            homing_method=j.homing_method,
+            home_offset=ax.to_counts(j.home_position * j.to_internal),
+            homing_speed=max(1, round(0.25 * ax.max_velocity * ax.counts_per_unit)),
+        )
+
+    def _joint_cfg(self, name: str) -> Any:
+        return next(j for j in self.config.joints if j.name == name)
+
+    def close(self) -> None:
+        """Stop the loop (the drives then quick-stop through their heartbeat consumer) and close."""
+        if self._closed:
+            return
+        self._closed = True
+        with self._lock:
+            for ax in self.axes:
+                try:
+                    ax.drive.command(int(Controlword.DISABLE_VOLTAGE))
+                except Exception:
+                    log.exception("disable on close failed")
+        self._stop_evt.set()
+        if self._loop_thread.is_alive():
+            self._loop_thread.join(timeout=2.0)
+        for ax in self.axes:
+            ax.drive.detach()
+        self.network.disconnect()
+        self.events.emit("state", "robot service stopped")
+
+    # ================================================================= loop
+    def _loop(self) -> None:
+        next_t = time.monotonic()
+        last_t = next_t
+        next_hb = next_t
+        master_hb = bytes([0x05])
+        hb_cob = 0x700 + self.config.can.master_node_id
+        while not self._stop_evt.is_set():
+            now = time.monotonic()
+            self.stats.periods.append(now - last_t)
+            last_t = now
+            try:
+                self._cycle(now)
+                self.network.send_message(SYNC_COB_ID, b"")
+                if now >= next_hb:
+                    self.network.send_message(hb_cob, master_hb)
+                    next_hb = now + self._hb_period
+            except Exception as exc:
+                log.exception("control cycle failed")
+                self._fault("control loop", None, f"control cycle failed: {exc}")
+            next_t += self._period
+            delay = next_t - time.monotonic()
+            if delay < 0:
+                self.stats.overruns += 1
+                next_t = time.monotonic()
+            else:
+                self._stop_evt.wait(delay)
+
+    def _cycle(self, now: float) -> None:
+        with self._lock:
+            mode = self._mode
+            if mode is not RobotMode.STARTING:
+                self._supervise(now)
+                mode = self._mode
+            if mode is RobotMode.MOVING:
+                self._advance(now)
+            powered = self._mode in (RobotMode.ENABLED, RobotMode.MOVING, RobotMode.HOMING)
+            for ax in self.axes:
+                if powered:
+                    ax.drive.send_rpdo()
+                elif self._mode in (RobotMode.STOPPED, RobotMode.FAULT):
+                    fb = ax.drive.feedback
+                    if fb is not None and fb.state is State.OPERATION_ENABLED:
+                        ax.drive.quick_stop()  # a drive that missed the stop gets it again
+            self._seq += 1
+            state = self._state_locked(now)
+        cb = self.on_state
+        if cb is not None:
+            cb(state)
+
+    def _supervise(self, now: float) -> None:
+        limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
+        for ax in self.axes:
+            age = ax.drive.heartbeat_age(now)
+            if age is None or age > limit:
+                if self._mode is not RobotMode.FAULT or not self._has_fault(ax.name, "silent"):
+                    self._fault(
+                        ax.name, None,
+                        f"{ax.name} (node {ax.drive.node_id}) silent for "
+                        f"{'ever' if age is None else f'{age * 1e3:.0f} ms'} "
+                        f"(> {HEARTBEAT_LOSS_PERIODS} heartbeat periods)",
+                        tag="silent",
+                    )
+                continue
+            fb = ax.drive.feedback
+            if fb is None:
+                continue
+            st = fb.state
+            if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                if not self._has_fault(ax.name, "drive-fault"):
+                    self._fault(ax.name, ax.drive.last_emcy,
+                                f"{ax.name}: drive reports {st.value}", tag="drive-fault")
+            elif (
+                self._mode in (RobotMode.ENABLED, RobotMode.MOVING, RobotMode.HOMING)
+                and st is not State.OPERATION_ENABLED
+                and fb.mono_time > self._powered_since
+            ):
+                self._fault(ax.name, None, f"{ax.name}: drive left operation enabled ({st.value})",
+                            tag="drive-state")
+
+    def _has_fault(self, source: str, tag: str) -> bool:
+        return any(f.source == source and f.message.startswith(tag) for f in self._fault_tags)
+
+    def _advance(self, now: float) -> None:
+        """One setpoint step. Trajectory time advances by the nominal period per cycle, not by
+        wall time: the drives interpolate between SYNCs assuming that period, so a late cycle
+        slows the motion down instead of sending a step that breaks the limits (safety 2)."""
+        m = self._motion
+        if m is None or m.trajectory is None:
+            return
+        m.t_traj += self._period
+        t = m.t_traj
+        if not m.held and now > m.deadline:
+            m.trajectory = m.trajectory.stopping(t - self._period)
+            m.t_traj = t = self._period
+            m.held = True
+            m.hold_time = now
+            self.events.emit(
+                "rejection",
+                f"no command from {m.client} within its {m.watchdog_s:g} s watchdog: motion held",
+                move_id=m.move_id, client=m.client,
+            )
+        q, _qd = m.trajectory.sample(t)
+        self._check_step(q)
+        for i, ax in enumerate(self.axes):
+            ax.drive.target_counts = ax.to_counts(float(q[i]))
+        self._setpoint = q
+        if t >= m.trajectory.duration_s:
+            actual = np.array([ax.position() or 0.0 for ax in self.axes])
+            goal = m.trajectory.q_goal
+            tol = np.array([self.config.loop.position_tolerance * self._joint_cfg(ax.name).to_internal
+                            for ax in self.axes])
+            if np.all(np.abs(actual - goal) <= tol):
+                self._finish_motion("held" if m.held else "done")
+            elif t > m.trajectory.duration_s + self.config.loop.settle_timeout_s:
+                err = np.abs(actual - goal)
+                worst = int(np.argmax(err / tol))
+                self._fault(self.axes[worst].name, None,
+                            f"{self.axes[worst].name} did not settle at its target: error "
+                            f"{self.axes[worst].display(float(err[worst]))}")
+
+    def _check_step(self, q: np.ndarray) -> None:
+        """Safety 2 guard: a setpoint step faster than the joint's velocity limit is never sent."""
+        prev = self._last_step
+        self._last_step = (q.copy(), 0.0)
+        if prev is None:
+            return
+        dq = np.abs(q - prev[0])
+        dt = self._period
+        for i, ax in enumerate(self.axes):
+            if dq[i] > ax.max_velocity * dt * STEP_TOLERANCE + 1.0 / ax.counts_per_unit:
+                raise RuntimeError(
+                    f"setpoint step of {ax.display(float(dq[i]))} in {dt * 1e3:.1f} ms on "
+                    f"{ax.name} exceeds its velocity limit"
+                )
+
+    def _finish_motion(self, result: str, message: str = "") -> None:
+        m = self._motion
+        if m is None:
+            return
+        self._last_motion = {"move_id": m.move_id, "kind": m.kind, "result": result,
+                             "message": message}
+        self._motion = None
+        self._last_step = None
+        if self._mode in (RobotMode.MOVING, RobotMode.HOMING):
+            self._set_mode(RobotMode.ENABLED, f"{m.kind} {m.move_id} {result}")
+        self.events.emit("state", f"{m.kind} {m.move_id} {result}", move_id=m.move_id,
+                         result=result)
+
+    # ================================================================= faults and stop
+    @property
+    def _fault_tags(self) -> list[FaultInfo]:
+        return self._faults
+
+    def _fault(self, source: str, code: int | None, message: str, tag: str = "") -> None:
+        """Latch FAULT: quick-stop every drive at once, cancel motion, log (safety 4, 7, 14)."""
+        with self._lock:
+            for ax in self.axes:
+                try:
+                    ax.drive.quick_stop()
+                except Exception:
+                    log.exception("quick stop of %s failed", ax.name)
+            text = f"{tag}: {message}" if tag else message
+            self._faults.append(FaultInfo(source=source, code=code, message=text,
+                                          wall_time=time.time()))
+            if self._motion is not None:
+                self._finish_motion("fault", message)
+            if self._mode is not RobotMode.FAULT:
+                self._set_mode(RobotMode.FAULT, message)
+        self.events.emit("fault", message, source=source, code=code)
+
+    def _library_error(self, where: str, exc: BaseException) -> None:
+        self._fault(where, None, f"exception in {where}: {type(exc).__name__}: {exc}",
+                    tag="library")
+
+    def _on_emcy(self, drive: Cia402Drive, code: int, register: int) -> None:
+        self.events.emit("emcy", f"{drive.name}: EMCY 0x{code:04X}", node_id=drive.node_id,
+                         code=code, register=register)
+        if code & 0xFF00 == 0:
+            return  # error reset / no error
+        self._fault(drive.name, code, f"{drive.name}: EMCY 0x{code:04X} (register 0x{register:02X})",
+                    tag="emcy")
+
+    def stop(self, client: str) -> RobotState:
+        """Quick-stop every drive now and latch STOPPED until clear_fault (safety 11)."""
+        with self._lock:
+            for ax in self.axes:
+                ax.drive.quick_stop()
+            if self._motion is not None:
+                self._finish_motion("stopped", f"stop by {client}")
+            if self._mode is not RobotMode.FAULT:
+                self._set_mode(RobotMode.STOPPED, f"stop by {client}")
+            state = self._state_locked(time.monotonic())
+        self.events.emit("command", f"stop by {client}", client=client)
+        return state
+
+    def _set_mode(self, mode: RobotMode, why: str) -> None:
+        old = self._mode
+        self._mode = mode
+        if mode in (RobotMode.ENABLED,) and old not in (RobotMode.MOVING, RobotMode.HOMING):
+            self._powered_since = time.monotonic()
+        if old is not mode:
+            self.events.emit("state", f"{old.value} -> {mode.value}: {why}",
+                             old=old.value, new=mode.value)
+
+    _powered_since: float = 0.0
+
+    # ================================================================= commands
+    def touch(self, client: str) -> None:
+        """Any request from the commanding client renews its motion watchdog (safety 6)."""
+        with self._lock:
+            m = self._motion
+            if m is not None and m.client == client and not m.held:
+                m.deadline = time.monotonic() + m.watchdog_s
+
+    def _require(self, *modes: RobotMode, action: str) -> None:
+        if self._mode in modes:
+            return
+        if self._mode in (RobotMode.MOVING, RobotMode.HOMING):
+            raise BusyError(f"cannot {action}: robot is {self._mode.value}; stop or wait",
+                            {"mode": self._mode.value})
+        if self._mode is RobotMode.FAULT:
+            raise FaultError(
+                f"cannot {action}: robot is in FAULT ({self._fault_summary()}); clear_fault first",
+                {"mode": self._mode.value})
+        raise WrongStateError(
+            f"cannot {action} while {self._mode.value} (needs {', '.join(m.value for m in modes)})",
+            {"mode": self._mode.value})
+
+    def _fault_summary(self) -> str:
+        return "; ".join(f.message for f in self._faults[-3:]) or "no detail"
+
+    def _reject(self, client: str, command: str, err: Exception) -> None:
+        self.events.emit("rejection", f"{command} from {client} refused: {err}",
+                         client=client, command=command)
+
+    def enable(self, client: str) -> RobotState:
+        with self._lock:
+            self._require(RobotMode.DISABLED, action="enable")
+            self._set_mode(RobotMode.STARTING, f"enabling for {client}")
+        self.events.emit("command", f"enable by {client}", client=client)
+        try:
+            for ax in self.axes:
+                ax.drive.verify_limits(self.expected_limits(ax))  # safety 3
+            for ax in self.axes:
+                ax.drive.set_mode(Mode.CYCLIC_SYNC_POSITION)
+                fb = ax.drive.feedback
+                if fb is None:
+                    raise DriverError(f"{ax.name}: no process data")
+                ax.drive.target_counts = fb.position_counts  # hold where it is
+            timeout = self.config.drive.enable_timeout_s
+            for ax in self.axes:
+                ax.drive.transition_to(State.OPERATION_ENABLED, timeout_s=timeout)
+        except (DriverError, TransitionRefusedError) as exc:
+            for ax in self.axes:
+                ax.drive.command(int(Controlword.DISABLE_VOLTAGE))
+            with self._lock:
+                if self._mode is RobotMode.STARTING:
+                    self._set_mode(RobotMode.DISABLED, f"enable failed: {exc}")
+            if isinstance(exc, LimitMismatchError):
+                raise WrongStateError(f"enable blocked: drive limits differ: {exc}",
+                                      {"node_id": exc.node_id}) from None
+            raise FaultError(f"enable failed: {exc}",
+                             {"node_id": getattr(exc, "node_id", None)}) from None
+        with self._lock:
+            self._setpoint = np.array([ax.position() or 0.0 for ax in self.axes])
+            if self._mode is RobotMode.STARTING:
+                self._set_mode(RobotMode.ENABLED, f"enabled by {client}")
+                self._commander = client
+            return self._state_locked(time.monotonic())
+
+    def disable(self, client: str) -> RobotState:
+        with self._lock:
+            self._require(RobotMode.ENABLED, RobotMode.DISABLED, action="disable")
+            for ax in self.axes:
+                ax.drive.command(int(Controlword.DISABLE_VOLTAGE))
+            self._set_mode(RobotMode.DISABLED, f"disabled by {client}")
+            state = self._state_locked(time.monotonic())
+        self.events.emit("command", f"disable by {client}", client=client)
+        return state
+
+    def clear_fault(self, client: str) -> RobotState:
+        """Leave FAULT or STOPPED explicitly (never automatic): reset drive faults, to DISABLED."""
+        with self._lock:
+            self._require(RobotMode.FAULT, RobotMode.STOPPED, action="clear_fault")
+        self.events.emit("command", f"clear_fault by {client}", client=client)
+        limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
+        silent = [ax.name for ax in self.axes
+                  if (age := ax.drive.heartbeat_age()) is None or age > limit]
+        if silent:
+            raise FaultError(f"cannot clear: {', '.join(silent)} still silent",
+                             {"joints": silent})
+        try:
+            for ax in self.axes:
+                st = ax.drive.state()
+                if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                    ax.drive.fault_reset()
+                ax.drive.transition_to(State.SWITCH_ON_DISABLED, timeout_s=1.0)
+        except (DriverError, TransitionRefusedError) as exc:
+            raise FaultError(f"cannot clear: {exc}") from None
+        with self._lock:
+            self._faults.clear()
+            self._commander = None
+            self._set_mode(RobotMode.DISABLED, f"cleared by {client}")
+            return self._state_locked(time.monotonic())
+
+    def set_interlock(self, client: str, needle_inserted: bool) -> RobotState:
+        with self._lock:
+            was = self._interlocks.needle_inserted
+            self._interlocks = Interlocks(needle_inserted=needle_inserted)
+        if was != needle_inserted:
+            self.events.emit("command", f"needle-inserted interlock {'on' if needle_inserted else 'off'} by {client}",
+                             client=client, needle_inserted=needle_inserted)
+        with self._lock:
+            if needle_inserted and self._mode in (RobotMode.MOVING, RobotMode.HOMING):
+                moving = True
+            else:
+                moving = False
+        if moving:
+            return self.stop(f"{client} (needle inserted during motion)")
+        with self._lock:
+            return self._state_locked(time.monotonic())
+
+    def _check_goal(self, client: str, command: str, q: list[float]) -> np.ndarray:
+        n = len(self.axes)
+        if len(q) != n:
+            raise InvalidArgumentError(
+                f"field 'q' needs {n} values ({', '.join(a.name for a in self.axes)}), got {len(q)}",
+                {"field": "q", "expected": n, "got": len(q)})
+        goal = np.asarray(q, dtype=np.float64)
+        if not np.all(np.isfinite(goal)):
+            raise InvalidArgumentError("field 'q' has a non-finite value", {"field": "q"})
+        for i, ax in enumerate(self.axes):
+            msg = ax.check_limits(float(goal[i]))
+            if msg is not None:
+                raise OutOfLimitsError(msg, {"field": f"q.{i}", "joint": ax.name,
+                                             "value": float(goal[i]),
+                                             "lower": ax.lower, "upper": ax.upper})
+        return goal
+
+    def move_joints(self, client: str, q: list[float], speed_scale: float,
+                    watchdog_s: float) -> tuple[RobotState, int, float]:
+        goal = self._check_goal(client, "move_joints", q)  # safety 1
+        with self._lock:
+            self._require(RobotMode.ENABLED, action="move")
+            if not all(ax.homed for ax in self.axes):  # safety 9
+                unhomed = [ax.name for ax in self.axes if not ax.homed]
+                raise WrongStateError(f"absolute moves are refused until homed ({', '.join(unhomed)} not homed)",
+                                      {"joints": unhomed})
+            start = self._setpoint.copy()
+            if self._interlocks.needle_inserted and np.any(np.abs(goal - start) > 1e-9):
+                raise InterlockError(  # safety 10: every joint moves the guide (rigid on the probe)
+                    "needle-inserted interlock is set: motion that moves the needle guide is refused",
+                    {"interlock": "needle_inserted"})
+            v = np.array([ax.max_velocity for ax in self.axes]) * speed_scale
+            a = np.array([ax.max_accel for ax in self.axes]) * speed_scale
+            traj = JointTrajectory(start, goal, v, a)
+            now = time.monotonic()
+            self._move_seq += 1
+            self._motion = Motion(self._move_seq, "move", goal, traj, now, client, watchdog_s,
+                                  now + watchdog_s)
+            self._last_step = (start.copy(), now)
+            self._commander = client
+            self._set_mode(RobotMode.MOVING, f"move {self._move_seq} by {client}")
+            state = self._state_locked(now)
+        self.events.emit("command", f"move_joints {self._move_seq} by {client}",
+                         client=client, goal=goal.tolist(), duration_s=traj.duration_s)
+        return state, self._move_seq, traj.duration_s
+
+    def move_pose(self, client: str, T_R_P: list[list[float]], speed_scale: float,
+                  watchdog_s: float) -> tuple[RobotState, int, float]:
+        lower = tuple(ax.lower for ax in self.axes)
+        upper = tuple(ax.upper for ax in self.axes)
+        limits = JointLimits(lower=lower, upper=upper)  # type: ignore[arg-type]
+        try:
+            q = self.kinematics.ik(np.asarray(T_R_P), q_ref=self._setpoint, limits=limits)
+        except UnreachablePoseError as exc:
+            raise OutOfLimitsError(f"pose unreachable: {exc}", {"field": "T_R_P"}) from None
+        except JointLimitError as exc:
+            raise OutOfLimitsError(f"pose needs {exc}", {"field": "T_R_P", "joint": exc.joint}) from None
+        except ValueError as exc:
+            raise InvalidArgumentError(f"field 'T_R_P': {exc}", {"field": "T_R_P"}) from None
+        return self.move_joints(client, [float(x) for x in q], speed_scale, watchdog_s)
+
+    def home(self, client: str, watchdog_s: float) -> tuple[RobotState, int, float]:
+        moving_methods = [ax.name for ax in self.axes
+                          if self._joint_cfg(ax.name).homing_method in (17, 18)]
+        with self._lock:
+            self._require(RobotMode.ENABLED, action="home")
+            if self._interlocks.needle_inserted and moving_methods:
+                raise InterlockError(
+                    f"needle-inserted interlock is set: homing {', '.join(moving_methods)} moves the guide",
+                    {"interlock": "needle_inserted"})
+            self._move_seq += 1
+            now = time.monotonic()
+            m = Motion(self._move_seq, "home", np.zeros(len(self.axes)), None, now, client,
+                       watchdog_s, now + watchdog_s)
+            self._motion = m
+            self._commander = client
+            self._set_mode(RobotMode.HOMING, f"home {m.move_id} by {client}")
+            state = self._state_locked(now)
+        self.events.emit("command", f"home {m.move_id} by {client}", client=client)
+        threading.Thread(target=self._homing, args=(m,), name="homing", daemon=True).start()
+        return state, m.move_id, 0.0
+
+    def _homing(self, m: Motion) -> None:
+        try:
+            for ax in self.axes:
+                ax.drive.set_mode(Mode.HOMING)
+            for ax in self.axes:
+                ax.homed = False
+                ax.drive.start_homing()
+            deadline = m.start + m.watchdog_s
+            pending = list(self.axes)
+            while pending:
+                with self._lock:
+                    if self._motion is not m:
+                        return  # stopped or faulted meanwhile
+                for ax in list(pending):
+                    attained, error = ax.drive.homing_status()
+                    if error:
+                        raise DriverError(f"{ax.name}: homing error reported by the drive")
+                    if attained:
+                        pending.remove(ax)
+                if time.monotonic() > deadline:
+                    raise DriverError(f"homing not finished within {m.watchdog_s:g} s: "
+                                      f"{', '.join(a.name for a in pending)}")
+                time.sleep(0.005)
+            for ax in self.axes:
+                fb = ax.drive.feedback
+                assert fb is not None
+                with self._lock:
+                    ax.drive.command(int(Controlword.ENABLE_OPERATION), fb.position_counts)
+                ax.drive.set_mode(Mode.CYCLIC_SYNC_POSITION)
+            with self._lock:
+                if self._motion is not m:
+                    return
+                for ax in self.axes:
+                    ax.homed = True
+                self._setpoint = np.array([ax.position() or 0.0 for ax in self.axes])
+                self._powered_since = time.monotonic()
+                self._finish_motion("done")
+        except (DriverError, TransitionRefusedError) as exc:
+            with self._lock:
+                if self._motion is not m:
+                    return
+            self._fault("homing", None, f"homing failed: {exc}")
+
+    # ================================================================= state
+    def state(self, client: str | None = None) -> RobotState:
+        if client is not None:
+            self.touch(client)
+        with self._lock:
+            return self._state_locked(time.monotonic())
+
+    @property
+    def mode(self) -> RobotMode:
+        return self._mode
+
+    def _state_locked(self, now: float) -> RobotState:
+        joints = []
+        positions = []
+        for i, ax in enumerate(self.axes):
+            fb = ax.drive.feedback
+            age = ax.drive.heartbeat_age(now)
+            if fb is not None:
+                try:
+                    st = fb.state.value
+                except ValueError:
+                    st = "invalid"
+                pos = ax.from_counts(fb.position_counts)
+                vel = fb.velocity_counts_s / ax.counts_per_unit
+            else:
+                st, pos, vel = "unknown", math.nan, 0.0
+            positions.append(pos)
+            limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
+            joints.append(JointState(
+                name=ax.name, unit=ax.unit, position=pos if math.isfinite(pos) else 0.0,
+                velocity=vel, setpoint=float(self._setpoint[i]), lower_limit=ax.lower,
+                upper_limit=ax.upper, homed=ax.homed,
+                drive=DriveState(
+                    node_id=ax.drive.node_id, cia402_state=st,
+                    statusword=fb.statusword if fb else 0,
+                    mode_display=fb.mode_display if fb else 0,
+                    following_error_counts=fb.following_error_counts if fb else 0,
+                    heartbeat_age_s=age, online=age is not None and age <= limit,
+                    emcy_code=ax.drive.last_emcy,
+                ),
+            ))
+        motion = None
+        m = self._motion
+        if m is not None:
+            dur = m.trajectory.duration_s if m.trajectory is not None else 0.0
+            el = m.t_traj if m.trajectory is not None else now - m.start
+            motion = MotionProgress(
+                move_id=m.move_id, kind=m.kind, goal=[float(x) for x in m.goal],
+                fraction=min(1.0, el / dur) if dur > 0 else (0.0 if m.kind == "home" else 1.0),
+                elapsed_s=el, duration_s=dur,
+            )
+        T = None
+        if len(positions) == 4 and all(math.isfinite(p) for p in positions):
+            T = self.kinematics.fk(np.array(positions)).tolist()
+        return RobotState(
+            system=self.config.system.name, seq=self._seq, mono_time=now, wall_time=time.time(),
+            mode=self._mode, homed=all(ax.homed for ax in self.axes), joints=joints,
+            interlocks=self._interlocks, faults=list(self._faults), motion=motion,
+            last_motion=self._last_motion, commander=self._commander, T_R_P=T,
+            loop_rate_hz=self.config.loop.rate_hz, loop_overruns=self.stats.overruns,
+        )

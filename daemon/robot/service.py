@@ -1,0 +1,191 @@
+"""The robot service (``trusbot robotd``): the controller behind zenoh.
+
+``RobotService(config)`` is a context manager: it opens the zenoh session (``with``, as zenoh
+wants), the controller and its CAN network, declares one queryable per command of
+``protocol.keys.ROBOT_COMMANDS``, publishes ``robot/state`` with a cache for late joiners and
+``robot/event``, and holds the ``alive/robot`` liveliness token. ``main(config)`` runs it until
+SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from contextlib import ExitStack
+from types import FrameType
+
+import zenoh
+from zenoh import ext as zext
+
+from daemon.audit import AuditLog
+from daemon.config import RobotConfig
+from daemon.robot.controller import RobotController
+from daemon.robot.events import EventSink
+from daemon.rpc import Command, CommandServer
+from protocol.codec import encode, encoding_of
+from protocol.errors import TrusbotError
+from protocol.keys import Keys
+from protocol.messages import (
+    CommandReply,
+    EmptyRequest,
+    Event,
+    HomeRequest,
+    MoveJointsRequest,
+    MovePoseRequest,
+    RobotState,
+    SetInterlockRequest,
+)
+from protocol.zenoh_config import open_session
+
+log = logging.getLogger(__name__)
+
+
+class RobotService:
+    """Robot control behind zenoh. Use as ``with RobotService(cfg) as svc:``."""
+
+    def __init__(self, config: RobotConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.system.name)
+        self._stack = ExitStack()
+        self._stop = threading.Event()
+        self.controller: RobotController | None = None
+        self.session: zenoh.Session | None = None
+
+    def __enter__(self) -> RobotService:
+        try:
+            self._open()
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def _open(self) -> None:
+        cfg = self.config
+        self.session = self._stack.enter_context(open_session(cfg.zenoh))
+        session = self.session
+        event_pub = session.declare_publisher(self.keys.robot_event,
+                                              encoding=encoding_of(Event))
+        self._stack.callback(event_pub.undeclare)
+        events = EventSink(AuditLog(cfg.audit.path),
+                           lambda ev: event_pub.put(encode(ev)))
+        self._stack.callback(events.close)
+        ctrl = RobotController(cfg, events)
+        self.controller = ctrl
+        self._stack.callback(ctrl.close)
+        ctrl.start()
+        commands = self._commands(ctrl)
+        server = CommandServer(session, commands, on_error=self._rejected)
+        server.add_catch_all(self.keys.robot_cmd("x").rsplit("/", 1)[0] + "/**",
+                             {c.key for c in commands})
+        self._stack.callback(server.close)
+        self._state_pub = zext.declare_advanced_publisher(
+            session, self.keys.robot_state, encoding=encoding_of(RobotState),
+            cache=zext.CacheConfig(max_samples=1), publisher_detection=True,
+        )
+        self._stack.callback(self._state_pub.undeclare)
+        t = threading.Thread(target=self._publish_state, name="state-pub", daemon=True)
+        t.start()
+        self._stack.callback(lambda: t.join(timeout=2.0))
+        self._stack.callback(self._stop.set)
+        token = session.liveliness().declare_token(self.keys.alive("robot"))
+        self._stack.callback(token.undeclare)
+        log.info("robot service up: system %s, %d joints, zenoh listen %s connect %s",
+                 cfg.system.name, len(cfg.joints), cfg.zenoh.listen, cfg.zenoh.connect)
+
+    def _rejected(self, key: str, err: TrusbotError) -> None:
+        if self.controller is not None:
+            self.controller.events.emit("rejection", f"{key}: {err}", key=key,
+                                        code=err.code.value)
+
+    def _publish_state(self) -> None:
+        period = 1.0 / self.config.loop.state_publish_hz
+        while not self._stop.wait(period):
+            ctrl = self.controller
+            if ctrl is None:
+                continue
+            try:
+                self._state_pub.put(encode(ctrl.state()))
+            except Exception:
+                log.exception("state publish failed")
+
+    def _commands(self, ctrl: RobotController) -> list[Command]:
+        k = self.keys.robot_cmd
+
+        def reply(name: str, st: RobotState, msg: str = "ok", move_id: int | None = None,
+                  duration_s: float | None = None) -> CommandReply:
+            return CommandReply(command=name, message=msg, state=st, move_id=move_id,
+                                duration_s=duration_s)
+
+        def state(r: EmptyRequest) -> CommandReply:
+            return reply("state", ctrl.state(r.client))
+
+        def enable(r: EmptyRequest) -> CommandReply:
+            return reply("enable", ctrl.enable(r.client), "enabled")
+
+        def disable(r: EmptyRequest) -> CommandReply:
+            return reply("disable", ctrl.disable(r.client), "disabled")
+
+        def stop(r: EmptyRequest) -> CommandReply:
+            return reply("stop", ctrl.stop(r.client), "stopped (latched until clear_fault)")
+
+        def clear_fault(r: EmptyRequest) -> CommandReply:
+            return reply("clear_fault", ctrl.clear_fault(r.client), "cleared")
+
+        def home(r: HomeRequest) -> CommandReply:
+            st, mid, dur = ctrl.home(r.client, r.watchdog_s)
+            return reply("home", st, "homing started", mid, dur)
+
+        def move_joints(r: MoveJointsRequest) -> CommandReply:
+            st, mid, dur = ctrl.move_joints(r.client, list(r.q), r.speed_scale, r.watchdog_s)
+            return reply("move_joints", st, "moving", mid, dur)
+
+        def move_pose(r: MovePoseRequest) -> CommandReply:
+            st, mid, dur = ctrl.move_pose(r.client, [list(x) for x in r.T_R_P], r.speed_scale,
+                                          r.watchdog_s)
+            return reply("move_pose", st, "moving", mid, dur)
+
+        def set_interlock(r: SetInterlockRequest) -> CommandReply:
+            return reply("set_interlock", ctrl.set_interlock(r.client, r.needle_inserted))
+
+        def touched(fn):  # type: ignore[no-untyped-def]
+            def run(r):  # type: ignore[no-untyped-def]
+                ctrl.touch(r.client)  # any request of the commander renews its watchdog
+                return fn(r)
+            return run
+
+        commands = [
+            Command(k("state"), EmptyRequest, state),
+            Command(k("enable"), EmptyRequest, enable),
+            Command(k("disable"), EmptyRequest, disable),
+            Command(k("stop"), EmptyRequest, stop),
+            Command(k("clear_fault"), EmptyRequest, clear_fault),
+            Command(k("home"), HomeRequest, home),
+            Command(k("move_joints"), MoveJointsRequest, move_joints),
+            Command(k("move_pose"), MovePoseRequest, move_pose),
+            Command(k("set_interlock"), SetInterlockRequest, set_interlock),
+        ]
+        return [Command(c.key, c.request_model, touched(c.fn)) for c in commands]
+
+    def wait(self) -> None:
+        self._stop.wait()
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+
+def run_until_signal(*contexts: object) -> None:
+    """Block until SIGINT or SIGTERM."""
+    done = threading.Event()
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    sys.setswitchinterval(0.001)
+    done.wait()

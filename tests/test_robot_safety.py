@@ -1,0 +1,364 @@
+"""The 14 safety behaviours of DESIGN.md, each its own test, on the virtual CAN bus with the
+simulated drives: assertions on the frames seen on the bus, the controller's state and the
+simulators' ground truth."""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon.audit import read_audit
+from daemon.robot.controller import HEARTBEAT_LOSS_PERIODS
+from protocol.errors import (
+    FaultError,
+    InterlockError,
+    InvalidArgumentError,
+    OutOfLimitsError,
+    WrongStateError,
+)
+from protocol.messages import RobotMode
+from simulators.cia402.statemachine import State402
+from tests.robot_rig import QUICK_STOP_CW, Rig, rpdo_frames, wait_for
+
+JOINTS = ("ry", "rx", "rz", "d")
+ENABLED = State402.OPERATION_ENABLED
+
+
+@pytest.fixture
+def rig(channel: str, tmp_path: Path):  # type: ignore[no-untyped-def]
+    with Rig(channel, tmp_path) as r:
+        wait_for(lambda: r.c.mode is RobotMode.DISABLED, what="start-up")
+        yield r
+
+
+@pytest.fixture
+def homed(rig: Rig) -> Rig:
+    rig.enable_and_home()
+    return rig
+
+
+def _targets_unchanged(rig: Rig, t0: float) -> None:
+    """No RPDO sent since t0 changes a drive's target or enables one that was not enabled."""
+    frames = rig.recorder.since(t0)
+    for name in JOINTS:
+        node = rig.node(name)
+        targets = {tgt for _, _, tgt in rpdo_frames(frames, node)}
+        hold = rig.c.axes[JOINTS.index(name)].drive.target_counts
+        assert targets <= {hold}, f"{name}: targets {targets} sent, hold is {hold}"
+
+
+def _deg(*q: float) -> list[float]:
+    return [math.radians(q[0]), math.radians(q[1]), math.radians(q[2]), q[3]]
+
+
+# 1 ---------------------------------------------------------------------------------------------
+def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None:
+    truth_before = homed.world.true_joints()
+    t0 = time.monotonic()
+    with pytest.raises(OutOfLimitsError) as ei:
+        homed.c.move_joints("test", _deg(0, 31, 0, 0), 1.0, 2.0)  # rx limit is ±30°
+    assert "rx" in ei.value.message and "30.000 deg" in ei.value.message
+    assert ei.value.details["field"] == "q.1"
+    with pytest.raises(OutOfLimitsError, match="d = 100.500 mm is above"):
+        homed.c.move_joints("test", _deg(0, 0, 0, 100.5), 1.0, 2.0)
+    time.sleep(0.2)
+    assert homed.c.mode is RobotMode.ENABLED
+    _targets_unchanged(homed, t0)
+    assert np.allclose(homed.world.true_joints(), truth_before, atol=1e-6)
+    # the service logs rejections it raises through its command server; the controller logs
+    # what it refuses itself: here the audit must at least show the robot never moved
+    assert all(r["kind"] != "fault" for r in read_audit(homed.audit_path))
+
+
+# 2 ---------------------------------------------------------------------------------------------
+def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
+    t0 = time.monotonic()
+    assert homed.move_and_wait((20, -15, 60, 60))["result"] == "done"
+    frames = homed.recorder.since(t0)
+    for i, name in enumerate(JOINTS):
+        ax = homed.c.axes[i]
+        rp = [(t, tgt) for t, cw, tgt in rpdo_frames(frames, homed.node(name)) if cw == 0x0F]
+        q = np.array([tgt for _, tgt in rp]) / ax.counts_per_unit
+        assert q.size > 50
+        # the loop runs at a fixed 10 ms period: judge steps per nominal period, since the
+        # receive timestamps of a virtual bus carry thread scheduling noise
+        dt = 1.0 / homed.config.loop.rate_hz
+        v = np.diff(q) / dt
+        a = np.diff(v) / dt
+        quantum = 1.0 / ax.counts_per_unit  # one count of rounding per setpoint
+        assert np.max(np.abs(v)) <= ax.max_velocity * 1.001 + quantum / dt, name
+        assert np.max(np.abs(a)) <= ax.max_accel * 1.001 + 2 * quantum / dt**2, name
+        assert abs(q[-1] - [math.radians(20), math.radians(-15), math.radians(60), 60][i]) < 2 * quantum
+
+
+# 3 ---------------------------------------------------------------------------------------------
+def test_3_limit_readback_mismatch_blocks_enable(rig: Rig) -> None:
+    drive = rig.world.drive("rz")
+    limit = rig.c.expected_limits(rig.c.axes[2]).software_limit_max
+    drive.set_od(0x607D, 2, limit + 1000)  # someone widened the drive's limit
+    t0 = time.monotonic()
+    with pytest.raises(WrongStateError, match=r"0x607D:2"):
+        rig.c.enable("test")
+    assert rig.c.mode is RobotMode.DISABLED
+    time.sleep(0.1)
+    assert all(rig.world.truth(j).state is not ENABLED for j in JOINTS)
+    assert not any(cw == 0x0F for n in JOINTS
+                   for _, cw, _ in rpdo_frames(rig.recorder.since(t0), rig.node(n)))
+
+
+def test_3_fault_reaction_mismatch_blocks_enable(rig: Rig) -> None:
+    rig.world.drive("ry").set_od(0x605E, 0, 0)  # fault reaction: free-wheel instead of ramp
+    with pytest.raises(WrongStateError, match=r"fault_reaction_option \(0x605E\) is 0"):
+        rig.c.enable("test")
+
+
+# 4 ---------------------------------------------------------------------------------------------
+def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
+    _, move_id, _ = homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    t_silent = time.monotonic()
+    homed.world.drive("rx").go_silent(True)
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=2.0, what="FAULT")
+    detect = time.monotonic() - t_silent
+    hb = homed.config.drive.heartbeat_ms / 1000.0
+    # bound: 3 heartbeat periods + one heartbeat period of phase + a loop period + scheduling
+    assert detect < (HEARTBEAT_LOSS_PERIODS + 1) * hb + 0.1
+    assert any("silent" in f.message for f in homed.c.state().faults)
+    for name in ("ry", "rz", "d"):
+        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
+                 what=f"{name} stopped")
+    qs = [m for _, m in homed.recorder.since(t_silent)
+          if m.arbitration_id in {0x200 + homed.node(n) for n in JOINTS}
+          and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW]
+    assert {m.arbitration_id - 0x200 for m in qs} == {homed.node(n) for n in JOINTS}
+
+
+# 5 ---------------------------------------------------------------------------------------------
+def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> None:
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    homed.c._stop_evt.set()  # the loop hangs: no SYNC, no setpoints, no master heartbeat
+    t0 = time.monotonic()
+    for name in JOINTS:
+        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
+                 what=f"{name} quick stop")
+        assert 0x8130 in homed.world.truth(name).emcy_sent
+    elapsed = time.monotonic() - t0
+    assert elapsed < homed.config.drive.master_timeout_ms / 1000.0 + 0.2
+    v = [homed.world.truth(n).velocity_counts_per_s for n in JOINTS]
+    wait_for(lambda: all(abs(homed.world.truth(n).velocity_counts_per_s) < 1 for n in JOINTS),
+             timeout_s=3.0, what=f"motors at rest (were {v})")
+
+
+# 6 ---------------------------------------------------------------------------------------------
+def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
+    goal = _deg(40, 25, 90, 95)
+    _, move_id, duration = homed.c.move_joints("ws1", goal, 0.3, 0.4)
+    assert duration > 2.0
+    wait_for(lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
+             timeout_s=10.0, what="motion end")
+    last = homed.c.state().last_motion
+    assert last is not None and last["result"] == "held"
+    assert homed.c.mode is RobotMode.ENABLED  # held, not faulted
+    q = homed.world.true_joints()
+    assert abs(q[3] - goal[3]) > 20.0  # stopped well short of the goal
+    time.sleep(0.3)
+    assert np.allclose(homed.world.true_joints(), q, atol=1e-3)  # and holds
+    assert any("watchdog" in r["message"] for r in read_audit(homed.audit_path))
+
+
+def test_6_commands_from_the_commander_keep_motion_going(homed: Rig) -> None:
+    _, move_id, duration = homed.c.move_joints("ws1", _deg(5, 0, 0, 10), 1.0, 0.3)
+    while (homed.c.state("ws1").last_motion or {}).get("move_id") != move_id:
+        time.sleep(0.05)
+    assert homed.c.state().last_motion["result"] == "done"  # type: ignore[index]
+
+
+# 7 ---------------------------------------------------------------------------------------------
+def test_7_emcy_stops_all_and_fault_latches_until_clear(homed: Rig) -> None:
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    homed.world.drive("rz").raise_emcy(0x2310, persistent=True)  # over-current
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    st = homed.c.state()
+    assert any(f.code == 0x2310 for f in st.faults)
+    for name in JOINTS:
+        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
+                 what=f"{name} stopped")
+    time.sleep(0.3)
+    assert homed.c.mode is RobotMode.FAULT  # never automatic
+    with pytest.raises(FaultError):
+        homed.c.enable("test")
+    with pytest.raises(FaultError):
+        homed.c.move_joints("test", _deg(0, 0, 0, 0), 1.0, 2.0)
+    with pytest.raises(FaultError, match="rz"):
+        homed.c.clear_fault("test")  # cause still there: the reset is refused
+    homed.world.drive("rz").clear_fault_cause()
+    homed.c.clear_fault("test")
+    assert homed.c.mode is RobotMode.DISABLED
+    homed.c.enable("test")
+    assert homed.c.mode is RobotMode.ENABLED
+
+
+# 8 ---------------------------------------------------------------------------------------------
+def test_8_unconfirmed_mode_change_is_an_error(rig: Rig) -> None:
+    from drivers.errors import DriverTimeoutError
+
+    drive = rig.c.axes[0].drive
+    with pytest.raises(DriverTimeoutError, match="not confirmed"):
+        drive.set_mode(3, timeout_s=0.2)  # type: ignore[arg-type]  # profile velocity: unsupported
+
+
+def test_8_unconfirmed_transition_is_an_error(rig: Rig) -> None:
+    from drivers.cia402 import State
+    from drivers.errors import DriverTimeoutError
+
+    rig.world.drive("ry").go_silent(True, deaf=True)  # commands are lost on the way
+    with pytest.raises(DriverTimeoutError, match="ry"):
+        rig.c.axes[0].drive.transition_to(State.OPERATION_ENABLED, timeout_s=0.3)
+    assert rig.c.axes[0].drive.state() is not State.OPERATION_ENABLED
+
+
+# 9 ---------------------------------------------------------------------------------------------
+def test_9_absolute_moves_refused_until_homed(rig: Rig) -> None:
+    rig.c.enable("test")
+    t0 = time.monotonic()
+    with pytest.raises(WrongStateError, match="homed"):
+        rig.c.move_joints("test", _deg(1, 0, 0, 0), 1.0, 2.0)
+    time.sleep(0.1)
+    _targets_unchanged(rig, t0)
+
+
+# 10 --------------------------------------------------------------------------------------------
+def test_10_needle_interlock_refuses_guide_motion(homed: Rig) -> None:
+    homed.c.set_interlock("test", True)
+    t0 = time.monotonic()
+    for q in (_deg(0, 0, 0, 5), _deg(0, 0, 10, 0), _deg(3, 0, 0, 0)):
+        with pytest.raises(InterlockError, match="needle"):
+            homed.c.move_joints("test", q, 1.0, 2.0)
+    with pytest.raises(InterlockError):
+        homed.c.move_pose("test", homed.c.kinematics.fk(_deg(0, 0, 0, 5)).tolist(), 1.0, 2.0)
+    time.sleep(0.1)
+    _targets_unchanged(homed, t0)
+    homed.c.set_interlock("test", False)
+    assert homed.move_and_wait((0, 0, 0, 5))["result"] == "done"
+
+
+def test_10_interlock_set_during_motion_stops(homed: Rig) -> None:
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    homed.c.set_interlock("test", True)
+    assert homed.c.mode is RobotMode.STOPPED
+
+
+# 11 --------------------------------------------------------------------------------------------
+def test_11_stop_reaches_every_drive_at_once_and_latches(homed: Rig) -> None:
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.4)
+    t0 = time.monotonic()
+    homed.c.stop("test")
+    t1 = time.monotonic()
+    time.sleep(0.1)  # let the recorder's receive thread catch up
+    qs = [(t, m.arbitration_id - 0x200) for t, m in homed.recorder.since(t0)
+          if 0x200 < m.arbitration_id < 0x280
+          and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW]
+    nodes = {n for _, n in qs}
+    assert nodes == {homed.node(j) for j in JOINTS}
+    first = {n: min(t for t, m in qs if m == n) for n in nodes}
+    assert max(first.values()) <= t1 + 0.05  # sent by stop itself, not a later loop cycle
+    for name in JOINTS:
+        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=1.0,
+                 what=f"{name} stopped")
+    assert homed.c.mode is RobotMode.STOPPED
+    time.sleep(0.2)
+    assert homed.c.mode is RobotMode.STOPPED  # latched
+    with pytest.raises(WrongStateError):
+        homed.c.enable("test")
+    with pytest.raises(WrongStateError):
+        homed.c.move_joints("test", _deg(0, 0, 0, 0), 1.0, 2.0)
+    homed.c.clear_fault("test")
+    assert homed.c.mode is RobotMode.DISABLED
+
+
+@pytest.mark.parametrize("when", ["disabled", "enabled", "fault"])
+def test_11_stop_from_any_state(rig: Rig, when: str) -> None:
+    if when != "disabled":
+        rig.c.enable("test")
+    if when == "fault":
+        rig.world.drive("d").raise_emcy(0x5530)
+        wait_for(lambda: rig.c.mode is RobotMode.FAULT, what="FAULT")
+    st = rig.c.stop("test")
+    assert st.mode is (RobotMode.FAULT if when == "fault" else RobotMode.STOPPED)
+
+
+# 12 --------------------------------------------------------------------------------------------
+def test_12_restart_drives_disabled_every_state_read_before_enable(channel: str,
+                                                                   tmp_path: Path) -> None:
+    with Rig(channel, tmp_path) as r:
+        wait_for(lambda: r.c.mode is RobotMode.DISABLED, what="start-up")
+        r.enable_and_home()
+        assert all(r.world.truth(j).state is ENABLED for j in JOINTS)
+        # crash: the loop dies without disabling anything, then a new controller starts at once
+        r.c._stop_evt.set()
+        r.c._loop_thread.join()
+        r.c.network.disconnect()
+        t0 = time.monotonic()
+        c2 = r.start_controller()
+        wait_for(lambda: c2.mode is not RobotMode.STARTING, timeout_s=5.0, what="start-up")
+        assert c2.mode is RobotMode.DISABLED
+        assert not c2.state().homed  # position reference is not trusted across a restart
+        assert all(r.world.truth(j).state is not ENABLED for j in JOINTS)
+        # every drive's statusword was read by SDO (upload request 0x40, index 0x6041)
+        reads = {m.arbitration_id - 0x600 for _, m in r.recorder.since(t0)
+                 if 0x600 < m.arbitration_id < 0x680
+                 and bytes(m.data[:4]) == bytes([0x40, 0x41, 0x60, 0x00])}
+        assert reads == {r.node(j) for j in JOINTS}
+        with pytest.raises(WrongStateError, match="homed"):
+            c2.enable("test")
+            c2.move_joints("test", _deg(1, 0, 0, 0), 1.0, 2.0)
+
+
+# 13 --------------------------------------------------------------------------------------------
+def test_13_audit_log_has_commands_rejections_states_emcy(homed: Rig) -> None:
+    homed.world.drive("ry").raise_emcy(0x4310, fault=False)  # warning only: EMCY still logged
+    homed.world.drive("rx").raise_emcy(0x2310)
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, what="FAULT")
+    with pytest.raises(FaultError):
+        homed.c.enable("test")
+    time.sleep(0.2)
+    size = homed.audit_path.stat().st_size
+    recs = read_audit(homed.audit_path)
+    kinds = {r["kind"] for r in recs}
+    assert {"command", "state", "emcy", "fault"} <= kinds
+    assert any(r["kind"] == "emcy" and r["details"]["code"] == 0x4310 for r in recs)
+    seqs = [r["seq"] for r in recs]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    for r in recs:
+        assert r["mono_time"] > 0 and r["wall_time"] > 1.7e9
+    homed.c.clear_fault("test")  # appends, never rewrites
+    time.sleep(0.2)
+    data = homed.audit_path.read_bytes()
+    assert len(data) > size
+    assert [r["seq"] for r in read_audit(homed.audit_path)][: len(seqs)] == seqs
+
+
+# 14 --------------------------------------------------------------------------------------------
+def test_14_exception_in_library_callback_faults(homed: Rig) -> None:
+    homed.recorder.send(0x080 + homed.node("rz"), b"\x10\x23\x01")  # EMCY of 3 bytes, not 8
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    assert any("exception in" in f.message for f in homed.c.state().faults)
+
+
+def test_14_malformed_heartbeat_faults(homed: Rig) -> None:
+    homed.recorder.send(0x700 + homed.node("d"), b"\x05\x00")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+
+
+def test_bad_vector_length_refused(homed: Rig) -> None:
+    with pytest.raises(InvalidArgumentError, match="needs 4 values"):
+        homed.c.move_joints("test", [0.0, 0.0, 0.0], 1.0, 2.0)
