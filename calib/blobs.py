@@ -1,0 +1,106 @@
+"""Centre of gravity of the instrument's blob (Vitrani & Morel, section II-A and eq. 3).
+
+Model (Vitrani's simplification): the centre of gravity G of the blob that the instrument rod
+makes in the image is the image of the point M where the rod's axis meets the image plane;
+s_mes = (u_G, v_G) px is the measurement fed to the hand-eye identification (eq. 3).
+
+Pipeline: Gaussian smoothing (speckle), background = median of the lit (non-black) pixels,
+binarisation at half-way between background and the brightest smoothed pixel, connected
+components; the component with the largest integrated brightness above the threshold is the
+instrument (scanner overlays are thin and rejected by size, speckle grains are faint).  Its
+centroid is re-measured with weights min(1, (I - t) / (I_peak - t)) (I smoothed), which is
+intensity-weighted at the blob's rim — sub-pixel — and flat inside, so speckle inside the blob
+does not pull G.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from calib.lines import check_gray_image
+
+
+@dataclass(frozen=True)
+class BlobDetection:
+    """The instrument's blob: centroid G (px, sub-pixel), area (px above threshold),
+    contrast (gray levels of the smoothed peak above background), and the bounding box
+    (u0, v0, u1, v1) half-open."""
+
+    centroid_px: tuple[float, float]
+    area_px: int
+    contrast: float
+    bbox: tuple[int, int, int, int]
+
+
+def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast: float = 40.0,
+                min_area_px: int = 12, max_area_px: int = 40000,
+                min_snr: float = 8.0, min_width_px: int = 8) -> BlobDetection | None:
+    """Find the instrument's cross-section and its intensity-weighted centroid.
+
+    image: (H, W) uint8 frame.  sigma_px: Gaussian smoothing; min_contrast: least smoothed peak
+    above the background (gray levels); min_snr: least peak height in units of the smoothed
+    background's robust standard deviation; min_area_px / max_area_px: accepted blob areas;
+    min_width_px: least width and height of its bounding box (rejects the scanner's thin ruler
+    ticks; the 3 mm rod is >= 14 px across at the coarsest 0.22 mm/px).
+    Returns None if no component passes (blank, saturated or noise-only frames).
+    """
+    img = check_gray_image(image)
+    if sigma_px <= 0 or not np.isfinite(sigma_px):
+        raise ValueError(f"sigma_px must be positive, got {sigma_px!r}")
+    sm = cv2.GaussianBlur(img, (0, 0), sigma_px)
+    hist = cv2.calcHist([sm], [0], None, [256], [0, 256]).ravel()
+    hist[0] = 0.0
+    cum = np.cumsum(hist)
+    if cum[-1] < 100:
+        return None
+    bg = float(np.searchsorted(cum, 0.5 * cum[-1]))
+    q1, q3 = (float(np.searchsorted(cum, q * cum[-1])) for q in (0.25, 0.75))
+    noise = (q3 - q1) / 1.349  # robust std of the smoothed background
+    peak = float(sm.max())
+    if peak - bg < max(min_contrast, min_snr * noise):
+        return None
+    thr = bg + 0.5 * (peak - bg)
+    mask = (sm > thr).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    excess = np.clip(sm.astype(np.float32) - thr, 0.0, None)
+    best, best_mass = -1, 0.0
+    for i in range(1, n):
+        area = int(stats[i, cv2.CC_STAT_AREA])
+        x, y, w, h = (int(stats[i, k]) for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                                 cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        if not min_area_px <= area <= max_area_px or min(w, h) < min_width_px:
+            continue
+        sub = excess[y:y + h, x:x + w] * (labels[y:y + h, x:x + w] == i)
+        mass = float(sub.sum())
+        if mass > best_mass:
+            best, best_mass = i, mass
+    if best < 0:
+        return None
+    x, y, w, h = (int(stats[best, k]) for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                                cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+    # Re-measure around the component with its own peak (a dim blob next to a bright overlay).
+    pad = int(np.ceil(3 * sigma_px))
+    u0, v0 = max(x - pad, 0), max(y - pad, 0)
+    u1, v1 = min(x + w + pad, img.shape[1]), min(y + h + pad, img.shape[0])
+    patch = sm[v0:v1, u0:u1].astype(np.float64)
+    lab = labels[v0:v1, u0:u1]
+    local_peak = float(patch[lab == best].max())
+    t = bg + 0.5 * (local_peak - bg)
+    # Keep the chosen component (dilated by the smoothing reach), not its neighbours.
+    own = cv2.dilate((lab == best).astype(np.uint8), np.ones((2 * pad + 1, 2 * pad + 1),
+                                                             np.uint8)) > 0
+    wts = np.clip((patch - t) / max(local_peak - t, 1e-6), 0.0, 1.0) * own
+    s = float(wts.sum())
+    if s <= 0.0:
+        return None
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    cu = float((wts * uu).sum() / s)
+    cv = float((wts * vv).sum() / s)
+    area = int(np.count_nonzero(wts > 0))
+    return BlobDetection((cu, cv), area, local_peak - bg, (u0, v0, u1, v1))
