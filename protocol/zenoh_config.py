@@ -47,6 +47,8 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    # Advanced publishers (state kept for late joiners) sequence samples by timestamp.
+    conf.insert_json5("timestamping/enabled", "true")
     return conf
 
 

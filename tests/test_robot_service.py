@@ -1,0 +1,223 @@
+"""The robot service over real zenoh sessions on loopback: the typed client, bad input of every
+kind (each refused with a code and a message naming the field, with no frame that would move a
+drive), wildcard and unknown commands, the state publisher for late joiners, the liveliness
+token and the event stream."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack
+from pathlib import Path
+
+import pytest
+import zenoh
+from zenoh import ext as zext
+
+from daemon.robot.service import RobotService
+from protocol.client import RobotClient
+from protocol.codec import decode
+from protocol.errors import (
+    ErrorCode,
+    InterlockError,
+    NotRunningError,
+    OutOfLimitsError,
+    WrongStateError,
+)
+from protocol.keys import Keys
+from protocol.messages import ErrorReply, RobotMode, RobotState
+from protocol.zenoh_config import ZenohSettings, open_session
+from simulators.robot_world import SimRobotWorld
+from tests.conftest import BusRecorder, free_port
+from tests.robot_rig import make_config, rpdo_frames, wait_for
+
+KEYS = Keys("sim")
+
+
+class ServiceRig:
+    def __init__(self, channel: str, tmp_path: Path) -> None:
+        self.port = free_port()
+        self.config = make_config(channel, tmp_path, port=self.port)
+        self.stack = ExitStack()
+        try:
+            self.recorder = BusRecorder(channel)
+            self.stack.callback(self.recorder.close)
+            self.world = self.stack.enter_context(SimRobotWorld(self.config))
+            self.service = self.stack.enter_context(RobotService(self.config))
+            settings = ZenohSettings(connect=[f"tcp/127.0.0.1:{self.port}"])
+            self.session: zenoh.Session = self.stack.enter_context(open_session(settings))
+        except BaseException:
+            self.stack.close()
+            raise
+        self.client = RobotClient(self.session, client_id="ws1", timeout_s=5.0)
+
+    def raw(self, key: str, payload: bytes) -> list[zenoh.Reply]:
+        return list(self.session.get(key, payload=payload, timeout=3.0))
+
+    def close(self) -> None:
+        self.stack.close()
+
+
+@pytest.fixture
+def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
+    rig = ServiceRig(channel, tmp_path)
+    try:
+        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
+        yield rig
+    finally:
+        rig.close()
+
+
+@pytest.fixture
+def ready(svc: ServiceRig) -> ServiceRig:
+    svc.client.enable()
+    r = svc.client.home()
+    assert r.move_id is not None
+    svc.client.wait_motion(r.move_id, timeout_s=10.0)
+    return svc
+
+
+def _no_motion_since(rig: ServiceRig, t0: float) -> None:
+    time.sleep(0.15)
+    ctrl = rig.service.controller
+    assert ctrl is not None
+    frames = rig.recorder.since(t0)
+    for ax in ctrl.axes:
+        sent = {tgt for _, _, tgt in rpdo_frames(frames, ax.drive.node_id)}
+        assert sent <= {ax.drive.target_counts}, f"{ax.name} got new targets {sent}"
+    assert ctrl.mode is RobotMode.ENABLED
+
+
+def test_client_drives_the_robot(ready: ServiceRig) -> None:
+    c = ready.client
+    goal = [math.radians(10), math.radians(-5), math.radians(20), 15.0]
+    r = c.move_joints(goal)
+    assert r.move_id is not None and r.duration_s is not None and r.duration_s > 0
+    seen: list[float] = []
+    st = c.wait_motion(r.move_id, on_progress=lambda s: seen.append(
+        s.motion.fraction if s.motion else 1.0))
+    assert st.last_motion is not None and st.last_motion["result"] == "done"
+    assert any(0.0 < f < 1.0 for f in seen)  # progress was visible while moving
+    truth = ready.world.true_joints()
+    tol = ready.config.loop.position_tolerance  # "done" means every joint within it (deg/mm)
+    for i, g in enumerate(goal):
+        assert abs(truth[i] - g) <= (math.radians(tol) if i < 3 else tol) + 1e-6
+    assert st.T_R_P is not None
+    stopped = c.stop().state
+    assert stopped.mode is RobotMode.STOPPED
+    with pytest.raises(WrongStateError) as ei:
+        c.move_joints(goal)
+    assert ei.value.code is ErrorCode.WRONG_STATE
+    assert c.clear_fault().state.mode is RobotMode.DISABLED
+
+
+def test_typed_errors_carry_the_code(ready: ServiceRig) -> None:
+    with pytest.raises(OutOfLimitsError) as ei:
+        ready.client.move_joints([0.0, math.radians(45), 0.0, 0.0])
+    assert ei.value.code is ErrorCode.OUT_OF_LIMITS
+    assert ei.value.details["joint"] == "rx"
+    ready.client.set_interlock(True)
+    with pytest.raises(InterlockError):
+        ready.client.move_joints([0.0, 0.0, 0.0, 5.0])
+    with pytest.raises(OutOfLimitsError, match="unreachable"):
+        ready.client.move_pose([[1, 0, 0, 50], [0, 1, 0, 0], [0, 0, 1, 10], [0, 0, 0, 1]])
+
+
+BAD_MOVES: list[tuple[bytes, str]] = [
+    (b'{"q": [NaN, 0, 0, 0]}', "q.0"),
+    (b'{"q": [0, Infinity, 0, 0]}', "q.1"),
+    (b'{"q": [0, 0, 0, 1e999]}', "q.3"),
+    (b'{"q": [0, 0, 0]}', "q"),
+    (b'{"q": [0, 0, 0, 0, 0]}', "q"),
+    (b'{"q": "fast"}', "q"),
+    (b'{"q": [true, 0, 0, 0]}', "q.0"),
+    (b'{"q": [0, 0, 0, 0], "speed_scale": 0}', "speed_scale"),
+    (b'{"q": [0, 0, 0, 0], "turbo": true}', "turbo"),
+    (b'{"q": [0, 0, 0, 0], "watchdog_s": -1}', "watchdog_s"),
+    (b'{"q": [0, 0, 0, 0]', "<body>"),
+    (b"\x00\x01\x02", "<body>"),
+    (b"[]", "<body>"),
+    (b'{"q": [0, 0.7, 0, 0]}', "q.1"),  # 40 deg: beyond rx's 30 deg limit
+    (b'{"q": [0, 0, 0, 1000]}', "q.3"),
+]
+
+
+@pytest.mark.parametrize(("payload", "field"), BAD_MOVES)
+def test_bad_move_input_refused_naming_field_nothing_sent(
+    ready: ServiceRig, payload: bytes, field: str
+) -> None:
+    t0 = time.monotonic()
+    replies = ready.raw(KEYS.robot_cmd("move_joints"), payload)
+    assert len(replies) == 1 and replies[0].err is not None
+    err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
+    assert err.code in (ErrorCode.INVALID_ARGUMENT, ErrorCode.OUT_OF_LIMITS)
+    assert field in err.message or field in json.dumps(err.details)
+    _no_motion_since(ready, t0)
+
+
+def test_wildcard_selector_gets_errors_never_motion(ready: ServiceRig) -> None:
+    t0 = time.monotonic()
+    payload = b'{"q": [0.1, 0.1, 0.1, 10.0]}'
+    for selector in ("trusbot/v1/sim/robot/cmd/*", "trusbot/v1/sim/robot/**",
+                     "trusbot/v1/*/robot/cmd/move_joints", "trusbot/v1/sim/robot/cmd/move_$*"):
+        replies = ready.raw(selector, payload)
+        assert replies, selector
+        assert all(r.err is not None for r in replies), selector
+        codes = {decode(r.err.payload.to_bytes(), ErrorReply).code for r in replies if r.err}
+        assert codes == {ErrorCode.INVALID_ARGUMENT}
+    _no_motion_since(ready, t0)
+
+
+def test_unknown_command_is_not_found(ready: ServiceRig) -> None:
+    replies = ready.raw("trusbot/v1/sim/robot/cmd/self_destruct", b"{}")
+    assert len(replies) == 1 and replies[0].err is not None
+    err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
+    assert err.code is ErrorCode.NOT_FOUND and "self_destruct" in err.message
+
+
+def test_service_answers_after_garbage(ready: ServiceRig) -> None:
+    for name in ("enable", "stop", "state", "set_interlock", "move_pose", "home"):
+        for payload in (b"\xff" * 64, b'{"client": 5}', b'{"needle_inserted": "on"}'):
+            replies = ready.raw(KEYS.robot_cmd(name), payload)
+            assert replies and replies[0].err is not None, (name, payload)
+    assert ready.client.state().mode is RobotMode.ENABLED
+
+
+def test_no_service_is_not_running(tmp_path: Path) -> None:
+    settings = ZenohSettings(connect=[f"tcp/127.0.0.1:{free_port()}"])
+    with open_session(settings) as s:
+        c = RobotClient(s, timeout_s=0.5)
+        with pytest.raises(NotRunningError, match="not running"):
+            c.state()
+
+
+def test_state_kept_for_late_joiners_and_liveliness(svc: ServiceRig) -> None:
+    settings = ZenohSettings(connect=[f"tcp/127.0.0.1:{svc.port}"])
+    with open_session(settings) as late:
+        got: list[RobotState] = []
+        sub = zext.declare_advanced_subscriber(
+            late, KEYS.robot_state,
+            lambda s: got.append(RobotState.model_validate_json(s.payload.to_bytes())),
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+        wait_for(lambda: bool(got), timeout_s=3.0, what="state sample")
+        assert got[0].system == "sim" and len(got[0].joints) == 4
+        sub.undeclare()
+        tokens = list(late.liveliness().get(KEYS.alive("robot"), timeout=2.0))
+        assert [str(t.ok.key_expr) for t in tokens if t.ok] == [KEYS.alive("robot")]
+
+
+def test_events_published_for_commands(svc: ServiceRig) -> None:
+    events: list[dict[str, object]] = []
+    sub = svc.session.declare_subscriber(
+        KEYS.robot_event, lambda s: events.append(json.loads(s.payload.to_bytes())))
+    time.sleep(0.3)
+    svc.client.enable()
+    with pytest.raises(WrongStateError):
+        svc.client.move_joints([0.0, 0.0, 0.0, 1.0])  # not homed
+    wait_for(lambda: any(e["kind"] == "rejection" for e in events), timeout_s=2.0,
+             what="rejection event")
+    sub.undeclare()
+    assert any(e["kind"] == "command" and "enable" in str(e["message"]) for e in events)
