@@ -41,11 +41,12 @@ SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key
 DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
 
 
-def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+def _setup_logging(verbose: bool, quiet: bool = False) -> None:
+    level = logging.DEBUG if verbose else (logging.WARNING if quiet else logging.INFO)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not verbose:
+        for noisy in ("canopen", "can"):
+            logging.getLogger(noisy).setLevel(logging.WARNING)
 
 
 def _load(config: Path | None, sim: bool) -> RobotConfig:
@@ -83,7 +84,7 @@ def up(
     """Start every service (and with --sim the simulated world) on this machine."""
     from daemon.launch import run_robot
 
-    _setup_logging(verbose)
+    _setup_logging(verbose, quiet=demo)
     code = run_robot(_load(config, sim), sim=sim, demo=demo)
     raise typer.Exit(code)
 
@@ -101,23 +102,36 @@ def _fail(exc: TrusbotError) -> None:
     raise typer.Exit(1)
 
 
-def _fmt(value: float, unit: str) -> str:
-    return f"{math.degrees(value):8.3f}°" if unit == "rad" else f"{value:8.3f} mm"
+def _fmt(value: float, unit: str, digits: int = 2) -> str:
+    return f"{math.degrees(value):.{digits}f}°" if unit == "rad" else f"{value:.{digits}f} mm"
+
+
+_SHORT_STATE = {
+    "not_ready_to_switch_on": "not ready",
+    "switch_on_disabled": "disabled",
+    "ready_to_switch_on": "ready",
+    "switched_on": "switched on",
+    "operation_enabled": "enabled",
+    "quick_stop_active": "QUICK STOP",
+    "fault_reaction_active": "FAULT REACT",
+    "fault": "FAULT",
+}
 
 
 def print_state(st: RobotState) -> None:
     table = Table(title=f"robot {st.system}: {st.mode.value}"
                   f"{'' if st.homed else ' (not homed)'}")
-    for col in ("joint", "position", "setpoint", "limits", "homed", "drive (CiA 402)",
-                "node", "heartbeat", "EMCY"):
-        table.add_column(col)
+    for col in ("joint", "position", "setpoint", "limits", "homed", "CiA 402", "node", "hb",
+                "EMCY"):
+        table.add_column(col, no_wrap=True)
     for j in st.joints:
         d = j.drive
-        hb = "lost" if not d.online else f"{(d.heartbeat_age_s or 0) * 1e3:.0f} ms"
+        hb = "LOST" if not d.online else f"{(d.heartbeat_age_s or 0) * 1e3:.0f}ms"
         table.add_row(
             j.name, _fmt(j.position, j.unit), _fmt(j.setpoint, j.unit),
-            f"[{_fmt(j.lower_limit, j.unit).strip()}, {_fmt(j.upper_limit, j.unit).strip()}]",
-            "yes" if j.homed else "no", d.cia402_state, str(d.node_id), hb,
+            f"{_fmt(j.lower_limit, j.unit, 0)}..{_fmt(j.upper_limit, j.unit, 0)}",
+            "yes" if j.homed else "no", _SHORT_STATE.get(d.cia402_state, d.cia402_state),
+            str(d.node_id), hb,
             f"0x{d.emcy_code:04X}" if d.emcy_code else "-",
         )
     console.print(table)

@@ -410,6 +410,8 @@ class RobotController:
                                           wall_time=time.time()))
             if self._motion is not None:
                 self._finish_motion("fault", message)
+            for ax in self.axes:
+                ax.homed = False  # any doubt about the position reference: home again
             if self._mode is not RobotMode.FAULT:
                 self._set_mode(RobotMode.FAULT, message)
         self.events.emit("fault", message, source=source, code=code)
