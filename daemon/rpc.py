@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -36,12 +37,20 @@ QUEUE_DEPTH = 32
 
 
 @dataclass(frozen=True)
+class Encoded:
+    """A reply already encoded by the handler (e.g. a cached state snapshot)."""
+
+    data: bytes
+    encoding: str
+
+
+@dataclass(frozen=True)
 class Command:
     """One command: its key, request model and handler ``fn(request) -> reply model``."""
 
     key: str
     request_model: type[BaseModel]
-    fn: Callable[[Any], BaseModel]
+    fn: Callable[[Any], BaseModel | Encoded]
 
 
 class CommandServer:
@@ -59,6 +68,8 @@ class CommandServer:
         self._queryables: list[zenoh.Queryable[None]] = []
         self._threads: list[threading.Thread] = []
         self._busy_q: queue.Queue[zenoh.Query] = queue.Queue()
+        self.arrivals: dict[str, float] = {}
+        """Wall time at which the last query for each key arrived (for latency measurements)."""
         for cmd in commands:
             q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
             self._queryables.append(
@@ -117,6 +128,7 @@ class CommandServer:
 
     def _enqueue(self, q: queue.Queue[zenoh.Query]) -> Callable[[zenoh.Query], None]:
         def put(query: zenoh.Query) -> None:
+            self.arrivals[str(query.key_expr)] = time.time()
             try:
                 q.put_nowait(query)
             except queue.Full:
@@ -171,7 +183,10 @@ class CommandServer:
                 self._on_error(cmd.key, err)
             self._reply_error(query, err)
             return
-        query.reply(cmd.key, encode(reply), encoding=encoding_of(reply))
+        if isinstance(reply, Encoded):
+            query.reply(cmd.key, reply.data, encoding=reply.encoding)
+        else:
+            query.reply(cmd.key, encode(reply), encoding=encoding_of(reply))
 
     def close(self) -> None:
         if self._stop.is_set():

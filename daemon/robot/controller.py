@@ -56,6 +56,7 @@ from protocol.errors import (
     WrongStateError,
 )
 from protocol.messages import (
+    CommandReply,
     DriveState,
     FaultInfo,
     Interlocks,
@@ -127,6 +128,8 @@ class RobotController:
         self._commander: str | None = None
         self._stop_evt = threading.Event()
         self._closed = False
+        self._generation = 0  # bumped on every mode change: invalidates the state cache
+        self._reply_cache: tuple[tuple[int, int], bytes] | None = None
         self.stats = LoopStats()
         self._period = 1.0 / config.loop.rate_hz
         self._hb_period = config.drive.master_heartbeat_ms / 1000.0
@@ -288,9 +291,9 @@ class RobotController:
                     if fb is not None and fb.state is State.OPERATION_ENABLED:
                         ax.drive.quick_stop()  # a drive that missed the stop gets it again
             self._seq += 1
-            state = self._state_locked(now)
-        cb = self.on_state
-        if cb is not None:
+            cb = self.on_state
+            state = self._state_locked(now) if cb is not None else None
+        if cb is not None and state is not None:
             cb(state)
 
     def _supervise(self, now: float) -> None:
@@ -383,6 +386,7 @@ class RobotController:
         m = self._motion
         if m is None:
             return
+        self._generation += 1
         self._last_motion = {"move_id": m.move_id, "kind": m.kind, "result": result,
                              "message": message}
         self._motion = None
@@ -406,6 +410,7 @@ class RobotController:
                 except Exception:
                     log.exception("quick stop of %s failed", ax.name)
             text = f"{tag}: {message}" if tag else message
+            self._generation += 1
             self._faults.append(FaultInfo(source=source, code=code, message=text,
                                           wall_time=time.time()))
             if self._motion is not None:
@@ -444,6 +449,7 @@ class RobotController:
     def _set_mode(self, mode: RobotMode, why: str) -> None:
         old = self._mode
         self._mode = mode
+        self._generation += 1
         if mode in (RobotMode.ENABLED,) and old not in (RobotMode.MOVING, RobotMode.HOMING):
             self._powered_since = time.monotonic()
         if old is not mode:
@@ -555,6 +561,7 @@ class RobotController:
         with self._lock:
             was = self._interlocks.needle_inserted
             self._interlocks = Interlocks(needle_inserted=needle_inserted)
+            self._generation += 1
         if was != needle_inserted:
             self.events.emit("command", f"needle-inserted interlock {'on' if needle_inserted else 'off'} by {client}",
                              client=client, needle_inserted=needle_inserted)
@@ -694,6 +701,24 @@ class RobotController:
             self._fault("homing", None, f"homing failed: {exc}")
 
     # ================================================================= state
+    def state_reply_json(self, client: str | None = None) -> bytes:
+        """The ``state`` command's encoded CommandReply. Encoded once per loop cycle and mode
+        change: process data only changes at SYNC, so a snapshot of this cycle is current, and
+        many readers cost one encoding."""
+        if client is not None:
+            self.touch(client)
+        with self._lock:
+            key = (self._seq, self._generation)
+            cached = self._reply_cache
+            if cached is not None and cached[0] == key:
+                return cached[1]
+            st = self._state_locked(time.monotonic())
+            data = CommandReply.model_construct(
+                command="state", message="ok", state=st, move_id=None, duration_s=None
+            ).model_dump_json().encode()
+            self._reply_cache = (key, data)
+            return data
+
     def state(self, client: str | None = None) -> RobotState:
         if client is not None:
             self.touch(client)
@@ -721,11 +746,11 @@ class RobotController:
                 st, pos, vel = "unknown", math.nan, 0.0
             positions.append(pos)
             limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
-            joints.append(JointState(
+            joints.append(JointState.model_construct(
                 name=ax.name, unit=ax.unit, position=pos if math.isfinite(pos) else 0.0,
                 velocity=vel, setpoint=float(self._setpoint[i]), lower_limit=ax.lower,
                 upper_limit=ax.upper, homed=ax.homed,
-                drive=DriveState(
+                drive=DriveState.model_construct(
                     node_id=ax.drive.node_id, cia402_state=st,
                     statusword=fb.statusword if fb else 0,
                     mode_display=fb.mode_display if fb else 0,
@@ -739,7 +764,7 @@ class RobotController:
         if m is not None:
             dur = m.trajectory.duration_s if m.trajectory is not None else 0.0
             el = m.t_traj if m.trajectory is not None else now - m.start
-            motion = MotionProgress(
+            motion = MotionProgress.model_construct(
                 move_id=m.move_id, kind=m.kind, goal=[float(x) for x in m.goal],
                 fraction=min(1.0, el / dur) if dur > 0 else (0.0 if m.kind == "home" else 1.0),
                 elapsed_s=el, duration_s=dur,
@@ -747,7 +772,8 @@ class RobotController:
         T = None
         if len(positions) == 4 and all(math.isfinite(p) for p in positions):
             T = self.kinematics.fk(np.array(positions)).tolist()
-        return RobotState(
+        # Built from the service's own values: constructed without re-validation (hot path).
+        return RobotState.model_construct(
             system=self.config.system.name, seq=self._seq, mono_time=now, wall_time=time.time(),
             mode=self._mode, homed=all(ax.homed for ax in self.axes), joints=joints,
             interlocks=self._interlocks, faults=list(self._faults), motion=motion,

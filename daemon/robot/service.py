@@ -23,7 +23,7 @@ from daemon.audit import AuditLog
 from daemon.config import RobotConfig
 from daemon.robot.controller import RobotController
 from daemon.robot.events import EventSink
-from daemon.rpc import Command, CommandServer
+from daemon.rpc import Command, CommandServer, Encoded
 from protocol.codec import encode, encoding_of
 from protocol.errors import TrusbotError
 from protocol.keys import Keys
@@ -77,6 +77,7 @@ class RobotService:
         ctrl.start()
         commands = self._commands(ctrl)
         server = CommandServer(session, commands, on_error=self._rejected)
+        self.server = server
         server.add_catch_all(self.keys.robot_cmd("x").rsplit("/", 1)[0] + "/**",
                              {c.key for c in commands})
         self._stack.callback(server.close)
@@ -118,8 +119,8 @@ class RobotService:
             return CommandReply(command=name, message=msg, state=st, move_id=move_id,
                                 duration_s=duration_s)
 
-        def state(r: EmptyRequest) -> CommandReply:
-            return reply("state", ctrl.state(r.client))
+        def state(r: EmptyRequest) -> Encoded:
+            return Encoded(ctrl.state_reply_json(r.client), encoding_of(CommandReply))
 
         def enable(r: EmptyRequest) -> CommandReply:
             return reply("enable", ctrl.enable(r.client), "enabled")
