@@ -35,13 +35,13 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from daemon.audit import read_audit  # noqa: E402
-from daemon.config import RobotConfig, default_sim_config  # noqa: E402
-from daemon.robot.service import RobotService  # noqa: E402
-from protocol.client import RobotClient  # noqa: E402
-from protocol.messages import RobotMode  # noqa: E402
-from protocol.zenoh_config import ZenohSettings, open_session  # noqa: E402
-from simulators.robot_world import SimRobotWorld  # noqa: E402
+from daemon.audit import read_audit
+from daemon.config import RobotConfig, default_sim_config
+from daemon.robot.service import RobotService
+from protocol.client import RobotClient
+from protocol.messages import RobotMode
+from protocol.zenoh_config import ZenohSettings, open_session
+from simulators.robot_world import SimRobotWorld
 
 QUICK_STOP = 0x0002
 
@@ -76,10 +76,13 @@ class Frames(can.Listener):
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
 
     def on_message_received(self, msg: can.Message) -> None:
-        if 0x200 < msg.arbitration_id < 0x280 and len(msg.data) >= 2:
-            if struct.unpack_from("<H", bytes(msg.data))[0] == QUICK_STOP:
-                with self.lock:
-                    self.qs.append((msg.timestamp, msg.arbitration_id - 0x200))
+        if (
+            0x200 < msg.arbitration_id < 0x280
+            and len(msg.data) >= 2
+            and struct.unpack_from("<H", bytes(msg.data))[0] == QUICK_STOP
+        ):
+            with self.lock:
+                self.qs.append((msg.timestamp, msg.arbitration_id - 0x200))
 
     def close(self) -> None:
         self.notifier.stop()
@@ -121,8 +124,7 @@ def stop_latency(rig: Rig, n: int) -> dict[str, Any]:
     key = rig.service.keys.robot_cmd("stop")
     nodes = {j.node_id for j in rig.config.joints}
     for i in range(n):
-        c.move_joints([math.radians(20 * (-1) ** i), 0.1, 0.5 * (-1) ** i, 50.0],
-                      watchdog_s=10.0)
+        c.move_joints([math.radians(20 * (-1) ** i), 0.1, 0.5 * (-1) ** i, 50.0], watchdog_s=10.0)
         time.sleep(0.15)
         with rig.frames.lock:
             rig.frames.qs.clear()
@@ -169,8 +171,11 @@ def drive_loss(rig: Rig, n: int) -> dict[str, Any]:
                 raise RuntimeError("no FAULT after drive loss")
             time.sleep(0.002)
         time.sleep(0.1)
-        faults = [r for r in read_audit(rig.config.audit.path)
-                  if r["kind"] == "fault" and r["mono_time"] >= t0 and "silent" in r["message"]]
+        faults = [
+            r
+            for r in read_audit(rig.config.audit.path)
+            if r["kind"] == "fault" and r["mono_time"] >= t0 and "silent" in r["message"]
+        ]
         out.append((faults[0]["mono_time"] - t0) * 1e3)
         drive.go_silent(False)
         time.sleep(0.2)
@@ -178,11 +183,15 @@ def drive_loss(rig: Rig, n: int) -> dict[str, Any]:
     hb = rig.config.drive.heartbeat_ms
     loop = 1000.0 / rig.config.loop.rate_hz
     return {
-        "n": n, "p50": round(statistics.median(out), 2), "max": round(max(out), 2),
-        "bound_ms": 3 * hb + loop, "heartbeat_ms": hb, "loop_period_ms": loop,
+        "n": n,
+        "p50": round(statistics.median(out), 2),
+        "max": round(max(out), 2),
+        "bound_ms": 3 * hb + loop,
+        "heartbeat_ms": hb,
+        "loop_period_ms": loop,
         "note": "measured from go_silent(); the last heartbeat before it was up to one "
-                "heartbeat period earlier, so the bound from the last heartbeat is "
-                "3 periods + one loop period",
+        "heartbeat period earlier, so the bound from the last heartbeat is "
+        "3 periods + one loop period",
     }
 
 
@@ -192,7 +201,8 @@ def rpc_ratio(rig: Rig, n: int, gap_s: float = 0.0) -> dict[str, Any]:
     echo_key = f"bench/{rig.port}/echo"
     assert rig.service.session is not None
     echo = rig.service.session.declare_queryable(
-        echo_key, lambda q: q.reply(echo_key, b"{}"), complete=True)
+        echo_key, lambda q: q.reply(echo_key, b"{}"), complete=True
+    )
     state_key = rig.service.keys.robot_cmd("state")
     payload = b'{"client":"bench"}'
     t_state: list[float] = []
@@ -218,8 +228,13 @@ def rpc_ratio(rig: Rig, n: int, gap_s: float = 0.0) -> dict[str, Any]:
         echo.undeclare()
     ms = statistics.median(t_state) * 1e3
     me = statistics.median(t_echo) * 1e3
-    return {"n": n, "state_median_ms": round(ms, 3), "echo_median_ms": round(me, 3),
-            "ratio": round(ms / me, 3), "goal": 2.0}
+    return {
+        "n": n,
+        "state_median_ms": round(ms, 3),
+        "echo_median_ms": round(me, 3),
+        "ratio": round(ms / me, 3),
+        "goal": 2.0,
+    }
 
 
 def loop_jitter(tmp: Path, rate_hz: float) -> dict[str, Any]:
@@ -235,9 +250,14 @@ def loop_jitter(tmp: Path, rate_hz: float) -> dict[str, Any]:
             rig.client.wait_motion(r.move_id, timeout_s=30)
         nominal = 1.0 / rate_hz
         dev = [abs(p - nominal) * 1e3 for p in ctrl.stats.periods]
-        return {"rate_hz": rate_hz, "cycles": len(dev), "p50": round(statistics.median(dev), 3),
-                "p99": round(_pct(dev, 99), 3), "max": round(max(dev), 3),
-                "overruns": ctrl.stats.overruns}
+        return {
+            "rate_hz": rate_hz,
+            "cycles": len(dev),
+            "p50": round(statistics.median(dev), 3),
+            "p99": round(_pct(dev, 99), 3),
+            "max": round(max(dev), 3),
+            "overruns": ctrl.stats.overruns,
+        }
     finally:
         rig.close()
 

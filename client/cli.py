@@ -24,8 +24,11 @@ from protocol.errors import TrusbotError
 from protocol.messages import RobotState
 from protocol.zenoh_config import ZenohSettings, open_session
 
-app = typer.Typer(help="trusbot: TRUS robot control and image guidance.", no_args_is_help=True,
-                  pretty_exceptions_enable=False)
+app = typer.Typer(
+    help="trusbot: TRUS robot control and image guidance.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
 robot_app = typer.Typer(help="Command the robot service.", no_args_is_help=True)
 sim_app = typer.Typer(help="Simulators.", no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
@@ -77,8 +80,9 @@ def robotd(
 def up(
     config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
     sim: Annotated[bool, typer.Option("--sim", help="Run on the embedded simulator.")] = False,
-    demo: Annotated[bool, typer.Option(
-        "--demo", help="Run the scripted demo against the services, then exit.")] = False,
+    demo: Annotated[
+        bool, typer.Option("--demo", help="Run the scripted demo against the services, then exit.")
+    ] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start every service (and with --sim the simulated world) on this machine."""
@@ -119,24 +123,38 @@ _SHORT_STATE = {
 
 
 def print_state(st: RobotState) -> None:
-    table = Table(title=f"robot {st.system}: {st.mode.value}"
-                  f"{'' if st.homed else ' (not homed)'}")
-    for col in ("joint", "position", "setpoint", "limits", "homed", "CiA 402", "node", "hb",
-                "EMCY"):
+    table = Table(title=f"robot {st.system}: {st.mode.value}{'' if st.homed else ' (not homed)'}")
+    for col in (
+        "joint",
+        "position",
+        "setpoint",
+        "limits",
+        "homed",
+        "CiA 402",
+        "node",
+        "hb",
+        "EMCY",
+    ):
         table.add_column(col, no_wrap=True)
     for j in st.joints:
         d = j.drive
         hb = "LOST" if not d.online else f"{(d.heartbeat_age_s or 0) * 1e3:.0f}ms"
         table.add_row(
-            j.name, _fmt(j.position, j.unit), _fmt(j.setpoint, j.unit),
+            j.name,
+            _fmt(j.position, j.unit),
+            _fmt(j.setpoint, j.unit),
             f"{_fmt(j.lower_limit, j.unit, 0)}..{_fmt(j.upper_limit, j.unit, 0)}",
-            "yes" if j.homed else "no", _SHORT_STATE.get(d.cia402_state, d.cia402_state),
-            str(d.node_id), hb,
+            "yes" if j.homed else "no",
+            _SHORT_STATE.get(d.cia402_state, d.cia402_state),
+            str(d.node_id),
+            hb,
             f"0x{d.emcy_code:04X}" if d.emcy_code else "-",
         )
     console.print(table)
-    console.print(f"needle inserted: {'ON' if st.interlocks.needle_inserted else 'off'}"
-                  f"   commander: {st.commander or '-'}   loop overruns: {st.loop_overruns}")
+    console.print(
+        f"needle inserted: {'ON' if st.interlocks.needle_inserted else 'off'}"
+        f"   commander: {st.commander or '-'}   loop overruns: {st.loop_overruns}"
+    )
     for f in st.faults:
         console.print(f"[red]fault[/red] {f.source}: {f.message}")
     if st.motion is not None:
@@ -147,8 +165,9 @@ def _follow(c: RobotClient, move_id: int) -> None:
     def show(st: RobotState) -> None:
         if st.motion is not None:
             pos = "  ".join(f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints)
-            console.print(f"\r{st.motion.kind} {move_id}: {st.motion.fraction * 100:5.1f} %  {pos}",
-                          end="")
+            console.print(
+                f"\r{st.motion.kind} {move_id}: {st.motion.fraction * 100:5.1f} %  {pos}", end=""
+            )
 
     try:
         st = c.wait_motion(move_id, timeout_s=120.0, on_progress=show)
@@ -156,11 +175,13 @@ def _follow(c: RobotClient, move_id: int) -> None:
         console.print()
     result = (st.last_motion or {}).get("result", "done")
     if result != "done":
-        err_console.print(f"[red]{st.motion.kind if st.motion else 'motion'} {move_id} "
-                          f"ended: {result}[/red]")
+        err_console.print(
+            f"[red]{st.motion.kind if st.motion else 'motion'} {move_id} ended: {result}[/red]"
+        )
         raise typer.Exit(1)
-    console.print(f"reached: " + "  ".join(
-        f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints))
+    console.print(
+        "reached: " + "  ".join(f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints)
+    )
 
 
 @robot_app.command("status")
@@ -205,8 +226,10 @@ def robot_home(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
 
 @robot_app.command("move")
 def robot_move(
-    joints: Annotated[tuple[float, float, float, float], typer.Option(
-        "--joints", help="RY RX RZ (degrees) D (mm).")],
+    joints: Annotated[
+        tuple[float, float, float, float],
+        typer.Option("--joints", help="RY RX RZ (degrees) D (mm)."),
+    ],
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits, (0, 1].")] = 1.0,
     no_wait: Annotated[bool, typer.Option("--no-wait", help="Return once started.")] = False,
     connect: ConnectOpt = None,

@@ -61,7 +61,9 @@ def run_demo(config: RobotConfig) -> int:
                     abs(j.position - g) * (180 / math.pi if j.unit == "rad" else 1.0)
                     for j, g in zip(st.joints, _q(pose), strict=True)
                 )
-                console.print(f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)")
+                console.print(
+                    f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)"
+                )
             console.rule("needle-inserted interlock")
             c.set_interlock(True)
             try:

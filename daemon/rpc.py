@@ -21,7 +21,6 @@ import zenoh
 from pydantic import BaseModel
 
 from protocol.codec import decode, encode, encoding_of
-from protocol.keys import is_wildcard
 from protocol.errors import (
     BusyError,
     InternalError,
@@ -29,6 +28,7 @@ from protocol.errors import (
     NotFoundError,
     TrusbotError,
 )
+from protocol.keys import is_wildcard
 from protocol.messages import ErrorReply
 
 log = logging.getLogger(__name__)
@@ -112,8 +112,7 @@ class CommandServer:
 
         q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
         self._queryables.append(self._session.declare_queryable(pattern, self._enqueue(q)))
-        t = threading.Thread(target=self._drain, args=(q, serve), name="cmd-unknown",
-                             daemon=True)
+        t = threading.Thread(target=self._drain, args=(q, serve), name="cmd-unknown", daemon=True)
         t.start()
         self._threads.append(t)
 
@@ -178,10 +177,10 @@ class CommandServer:
             return
         except Exception as exc:
             log.exception("command %s failed", cmd.key)
-            err = InternalError(f"{type(exc).__name__}: {exc}")
+            internal = InternalError(f"{type(exc).__name__}: {exc}")
             if self._on_error is not None:
-                self._on_error(cmd.key, err)
-            self._reply_error(query, err)
+                self._on_error(cmd.key, internal)
+            self._reply_error(query, internal)
             return
         if isinstance(reply, Encoded):
             query.reply(cmd.key, reply.data, encoding=reply.encoding)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from typing import Any
 
 import can
 import canopen
@@ -35,13 +36,13 @@ class _ReceiveErrorListener(can.Listener):
         return None
 
 
-class SupervisedNetwork(canopen.Network):  # type: ignore[misc]
+class SupervisedNetwork(canopen.Network):
     """canopen network whose callback and receive-thread exceptions reach ``on_error``."""
 
     def __init__(self, on_error: ErrorHandler) -> None:
         super().__init__()
         self._on_error = on_error
-        self.listeners.append(_ReceiveErrorListener(on_error))
+        self.listeners.append(_ReceiveErrorListener(on_error))  # type: ignore[arg-type]
 
     def notify(self, can_id: int, data: bytearray, timestamp: float) -> None:
         try:
@@ -53,12 +54,12 @@ class SupervisedNetwork(canopen.Network):  # type: ignore[misc]
 
 def open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
     """Open a python-can bus by interface name (imported only when chosen, by python-can)."""
-    kwargs: dict[str, object] = {"interface": interface, "channel": channel}
+    kwargs: dict[str, Any] = {}
     if interface not in ("virtual", "socketcan", "udp_multicast", "socketcand"):
         kwargs["bitrate"] = bitrate
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
-    return can.Bus(**kwargs)
+    return can.Bus(interface=interface, channel=channel, **kwargs)
 
 
 def open_network(

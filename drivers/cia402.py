@@ -108,13 +108,17 @@ def next_command(current: State, wanted: State) -> Controlword | None:
     if current == wanted:
         return None
     if current in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-        raise TransitionRefusedError(f"drive is in {current.value}; clear the fault explicitly first")
+        raise TransitionRefusedError(
+            f"drive is in {current.value}; clear the fault explicitly first"
+        )
     if current is State.NOT_READY_TO_SWITCH_ON:
         raise TransitionRefusedError("drive is still initialising (not ready to switch on)")
     if wanted is State.SWITCH_ON_DISABLED:
         return Controlword.DISABLE_VOLTAGE  # 7, 9, 10, 12
     if current is State.QUICK_STOP_ACTIVE:
-        raise TransitionRefusedError("drive is in quick stop active; it must reach switch on disabled")
+        raise TransitionRefusedError(
+            "drive is in quick stop active; it must reach switch on disabled"
+        )
     ladder = (
         State.SWITCH_ON_DISABLED,
         State.READY_TO_SWITCH_ON,

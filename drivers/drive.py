@@ -291,7 +291,7 @@ class Cia402Drive:
         rpdo.read(from_od=True)
         tpdo.read(from_od=True)
         for maps in (rpdo, tpdo):
-            for m in maps.map.values():
+            for m in (maps.map or {}).values():
                 m.enabled = False
         r1 = rpdo[1]
         r1.clear()
@@ -375,9 +375,12 @@ class Cia402Drive:
             t0 = time.monotonic()
             self.command(int(cmd))
             remaining = deadline - time.monotonic()
+            def changed(c: State = current, t: float = t0) -> bool:
+                return self._fresh_state_after(t) not in (None, c)
+
             try:
                 self._wait(
-                    lambda c=current, t=t0: self._fresh_state_after(t) not in (None, c),
+                    changed,
                     max(remaining, 0.0),
                     f"transition {current.value} -> {wanted.value}",
                 )
@@ -417,7 +420,7 @@ class Cia402Drive:
         finally:
             self.command(int(Controlword.DISABLE_VOLTAGE))
 
-    def set_mode(self, mode: Mode, timeout_s: float = 0.5) -> None:
+    def set_mode(self, mode: Mode | int, timeout_s: float = 0.5) -> None:
         """Write 0x6060 and wait until 0x6061 shows it (safety 8: unconfirmed is an error)."""
         self._sdo_write(0x6060, None, int(mode))
         deadline = time.monotonic() + timeout_s
@@ -427,7 +430,7 @@ class Cia402Drive:
                 return
             if time.monotonic() > deadline:
                 raise DriverTimeoutError(
-                    f"{self.name}: mode {mode.name} ({int(mode)}) not confirmed, "
+                    f"{self.name}: mode {getattr(mode, 'name', mode)} ({int(mode)}) not confirmed, "
                     f"0x6061 shows {shown}",
                     self.node_id,
                 )

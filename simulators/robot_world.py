@@ -37,7 +37,9 @@ class SimRobotWorld:
         try:
             for i, j in enumerate(cfg.joints):
                 drive = SimDrive(
-                    j.node_id, interface=cfg.can.interface, channel=cfg.can.channel,
+                    j.node_id,
+                    interface=cfg.can.interface,
+                    channel=cfg.can.channel,
                     seed=cfg.sim.seed * 1000 + i,
                     encoder_noise_counts=cfg.sim.encoder_noise_counts,
                 )

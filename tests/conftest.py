@@ -48,8 +48,11 @@ class BusRecorder(can.Listener):
 
     def since(self, t0: float, cob_id: int | None = None) -> list[tuple[float, can.Message]]:
         with self._lock:
-            return [(t, m) for t, m in self.frames
-                    if t >= t0 and (cob_id is None or m.arbitration_id == cob_id)]
+            return [
+                (t, m)
+                for t, m in self.frames
+                if t >= t0 and (cob_id is None or m.arbitration_id == cob_id)
+            ]
 
     def send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
@@ -72,8 +75,13 @@ def no_leaked_threads() -> Iterator[None]:
     yield
     deadline = time.monotonic() + 3.0
     while True:
-        leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()
-                  and not t.name.startswith(("asyncio", "ThreadPoolExecutor"))]
+        leaked = [
+            t
+            for t in threading.enumerate()
+            if t not in before
+            and t.is_alive()
+            and not t.name.startswith(("asyncio", "ThreadPoolExecutor"))
+        ]
         if not leaked or time.monotonic() > deadline:
             break
         time.sleep(0.05)

@@ -27,8 +27,9 @@ from tests.conftest import BusRecorder
 QUICK_STOP_CW = 0x0002
 
 
-def make_config(channel: str, tmp_path: Path, port: int | None = None,
-                **overrides: Any) -> RobotConfig:
+def make_config(
+    channel: str, tmp_path: Path, port: int | None = None, **overrides: Any
+) -> RobotConfig:
     data = default_sim_config().model_dump(mode="python")
     data["can"]["channel"] = channel
     data["audit"]["path"] = tmp_path / "audit.jsonl"
@@ -51,8 +52,9 @@ def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "cond
         time.sleep(0.005)
 
 
-def rpdo_frames(frames: list[tuple[float, can.Message]], node_id: int
-                ) -> list[tuple[float, int, int]]:
+def rpdo_frames(
+    frames: list[tuple[float, can.Message]], node_id: int
+) -> list[tuple[float, int, int]]:
     """(time, controlword, target counts) of each RPDO1 sent to ``node_id``."""
     out = []
     for t, m in frames:
@@ -66,7 +68,7 @@ class Rig:
     def __init__(self, channel: str, tmp_path: Path, start: bool = True, **overrides: Any) -> None:
         self.config = make_config(channel, tmp_path, **overrides)
         self._stack = ExitStack()
-        self.recorder = self._stack.enter_context(_closing(BusRecorder(channel)))
+        self.recorder = self._stack.enter_context(_Closing(BusRecorder(channel)))
         self.world = self._stack.enter_context(SimRobotWorld(self.config))
         self.audit_path = self.config.audit.path
         self.ctrl: RobotController | None = None
@@ -93,17 +95,28 @@ class Rig:
     def enable_and_home(self) -> None:
         wait_for(lambda: self.c.mode is RobotMode.DISABLED, what="DISABLED after start-up")
         self.c.enable("test")
-        _, move_id, _ = self.c.home("test", watchdog_s=30.0)
-        wait_for(lambda: self.c.mode is RobotMode.ENABLED and self.c.state().homed,
-                 timeout_s=10.0, what="homing done")
+        self.c.home("test", watchdog_s=30.0)
+        wait_for(
+            lambda: self.c.mode is RobotMode.ENABLED and self.c.state().homed,
+            timeout_s=10.0,
+            what="homing done",
+        )
 
-    def move_and_wait(self, q_deg_mm: tuple[float, float, float, float],
-                      timeout_s: float = 20.0) -> dict[str, Any]:
-        q = [math.radians(q_deg_mm[0]), math.radians(q_deg_mm[1]), math.radians(q_deg_mm[2]),
-             q_deg_mm[3]]
+    def move_and_wait(
+        self, q_deg_mm: tuple[float, float, float, float], timeout_s: float = 20.0
+    ) -> dict[str, Any]:
+        q = [
+            math.radians(q_deg_mm[0]),
+            math.radians(q_deg_mm[1]),
+            math.radians(q_deg_mm[2]),
+            q_deg_mm[3],
+        ]
         _, move_id, _ = self.c.move_joints("test", q, 1.0, 30.0)
-        wait_for(lambda: (self.c.state().last_motion or {}).get("move_id") == move_id,
-                 timeout_s=timeout_s, what=f"move {move_id} end")
+        wait_for(
+            lambda: (self.c.state().last_motion or {}).get("move_id") == move_id,
+            timeout_s=timeout_s,
+            what=f"move {move_id} end",
+        )
         last = self.c.state().last_motion
         assert last is not None
         return last
@@ -118,7 +131,7 @@ class Rig:
         self.close()
 
 
-class _closing:
+class _Closing:
     def __init__(self, obj: Any) -> None:
         self.obj = obj
 

@@ -64,7 +64,7 @@ def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None
         homed.c.move_joints("test", _deg(0, 31, 0, 0), 1.0, 2.0)  # rx limit is ±30°
     assert "rx" in ei.value.message and "30.000 deg" in ei.value.message
     assert ei.value.details["field"] == "q.1"
-    with pytest.raises(OutOfLimitsError, match="d = 100.500 mm is above"):
+    with pytest.raises(OutOfLimitsError, match=r"d = 100\.500 mm is above"):
         homed.c.move_joints("test", _deg(0, 0, 0, 100.5), 1.0, 2.0)
     time.sleep(0.2)
     assert homed.c.mode is RobotMode.ENABLED
@@ -93,7 +93,10 @@ def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
         quantum = 1.0 / ax.counts_per_unit  # one count of rounding per setpoint
         assert np.max(np.abs(v)) <= ax.max_velocity * 1.001 + quantum / dt, name
         assert np.max(np.abs(a)) <= ax.max_accel * 1.001 + 2 * quantum / dt**2, name
-        assert abs(q[-1] - [math.radians(20), math.radians(-15), math.radians(60), 60][i]) < 2 * quantum
+        assert (
+            abs(q[-1] - [math.radians(20), math.radians(-15), math.radians(60), 60][i])
+            < 2 * quantum
+        )
 
 
 # 3 ---------------------------------------------------------------------------------------------
@@ -107,8 +110,9 @@ def test_3_limit_readback_mismatch_blocks_enable(rig: Rig) -> None:
     assert rig.c.mode is RobotMode.DISABLED
     time.sleep(0.1)
     assert all(rig.world.truth(j).state is not ENABLED for j in JOINTS)
-    assert not any(cw == 0x0F for n in JOINTS
-                   for _, cw, _ in rpdo_frames(rig.recorder.since(t0), rig.node(n)))
+    assert not any(
+        cw == 0x0F for n in JOINTS for _, cw, _ in rpdo_frames(rig.recorder.since(t0), rig.node(n))
+    )
 
 
 def test_3_fault_reaction_mismatch_blocks_enable(rig: Rig) -> None:
@@ -119,7 +123,7 @@ def test_3_fault_reaction_mismatch_blocks_enable(rig: Rig) -> None:
 
 # 4 ---------------------------------------------------------------------------------------------
 def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
-    _, move_id, _ = homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
     time.sleep(0.3)
     t_silent = time.monotonic()
     homed.world.drive("rx").go_silent(True)
@@ -130,11 +134,17 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
     assert detect < (HEARTBEAT_LOSS_PERIODS + 1) * hb + 0.1
     assert any("silent" in f.message for f in homed.c.state().faults)
     for name in ("ry", "rz", "d"):
-        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
-                 what=f"{name} stopped")
-    qs = [m for _, m in homed.recorder.since(t_silent)
-          if m.arbitration_id in {0x200 + homed.node(n) for n in JOINTS}
-          and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW]
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=2.0,
+            what=f"{name} stopped",
+        )
+    qs = [
+        m
+        for _, m in homed.recorder.since(t_silent)
+        if m.arbitration_id in {0x200 + homed.node(n) for n in JOINTS}
+        and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW
+    ]
     assert {m.arbitration_id - 0x200 for m in qs} == {homed.node(n) for n in JOINTS}
 
 
@@ -145,14 +155,20 @@ def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> 
     homed.c._stop_evt.set()  # the loop hangs: no SYNC, no setpoints, no master heartbeat
     t0 = time.monotonic()
     for name in JOINTS:
-        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
-                 what=f"{name} quick stop")
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=2.0,
+            what=f"{name} quick stop",
+        )
         assert 0x8130 in homed.world.truth(name).emcy_sent
     elapsed = time.monotonic() - t0
     assert elapsed < homed.config.drive.master_timeout_ms / 1000.0 + 0.2
     v = [homed.world.truth(n).velocity_counts_per_s for n in JOINTS]
-    wait_for(lambda: all(abs(homed.world.truth(n).velocity_counts_per_s) < 1 for n in JOINTS),
-             timeout_s=3.0, what=f"motors at rest (were {v})")
+    wait_for(
+        lambda: all(abs(homed.world.truth(n).velocity_counts_per_s) < 1 for n in JOINTS),
+        timeout_s=3.0,
+        what=f"motors at rest (were {v})",
+    )
 
 
 # 6 ---------------------------------------------------------------------------------------------
@@ -160,8 +176,11 @@ def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
     goal = _deg(40, 25, 90, 95)
     _, move_id, duration = homed.c.move_joints("ws1", goal, 0.3, 0.4)
     assert duration > 2.0
-    wait_for(lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
-             timeout_s=10.0, what="motion end")
+    wait_for(
+        lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
+        timeout_s=10.0,
+        what="motion end",
+    )
     last = homed.c.state().last_motion
     assert last is not None and last["result"] == "held"
     assert homed.c.mode is RobotMode.ENABLED  # held, not faulted
@@ -173,7 +192,7 @@ def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
 
 
 def test_6_commands_from_the_commander_keep_motion_going(homed: Rig) -> None:
-    _, move_id, duration = homed.c.move_joints("ws1", _deg(5, 0, 0, 10), 1.0, 0.3)
+    _, move_id, _ = homed.c.move_joints("ws1", _deg(5, 0, 0, 10), 1.0, 0.3)
     while (homed.c.state("ws1").last_motion or {}).get("move_id") != move_id:
         time.sleep(0.05)
     assert homed.c.state().last_motion["result"] == "done"  # type: ignore[index]
@@ -188,8 +207,11 @@ def test_7_emcy_stops_all_and_fault_latches_until_clear(homed: Rig) -> None:
     st = homed.c.state()
     assert any(f.code == 0x2310 for f in st.faults)
     for name in JOINTS:
-        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=2.0,
-                 what=f"{name} stopped")
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=2.0,
+            what=f"{name} stopped",
+        )
     time.sleep(0.3)
     assert homed.c.mode is RobotMode.FAULT  # never automatic
     with pytest.raises(FaultError):
@@ -264,16 +286,22 @@ def test_11_stop_reaches_every_drive_at_once_and_latches(homed: Rig) -> None:
     homed.c.stop("test")
     t1 = time.monotonic()
     time.sleep(0.1)  # let the recorder's receive thread catch up
-    qs = [(t, m.arbitration_id - 0x200) for t, m in homed.recorder.since(t0)
-          if 0x200 < m.arbitration_id < 0x280
-          and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW]
+    qs = [
+        (t, m.arbitration_id - 0x200)
+        for t, m in homed.recorder.since(t0)
+        if 0x200 < m.arbitration_id < 0x280
+        and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW
+    ]
     nodes = {n for _, n in qs}
     assert nodes == {homed.node(j) for j in JOINTS}
     first = {n: min(t for t, m in qs if m == n) for n in nodes}
     assert max(first.values()) <= t1 + 0.05  # sent by stop itself, not a later loop cycle
     for name in JOINTS:
-        wait_for(lambda n=name: homed.world.truth(n).state is not ENABLED, timeout_s=1.0,
-                 what=f"{name} stopped")
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=1.0,
+            what=f"{name} stopped",
+        )
     assert homed.c.mode is RobotMode.STOPPED
     time.sleep(0.2)
     assert homed.c.mode is RobotMode.STOPPED  # latched
@@ -297,8 +325,9 @@ def test_11_stop_from_any_state(rig: Rig, when: str) -> None:
 
 
 # 12 --------------------------------------------------------------------------------------------
-def test_12_restart_drives_disabled_every_state_read_before_enable(channel: str,
-                                                                   tmp_path: Path) -> None:
+def test_12_restart_drives_disabled_every_state_read_before_enable(
+    channel: str, tmp_path: Path
+) -> None:
     with Rig(channel, tmp_path) as r:
         wait_for(lambda: r.c.mode is RobotMode.DISABLED, what="start-up")
         r.enable_and_home()
@@ -314,12 +343,15 @@ def test_12_restart_drives_disabled_every_state_read_before_enable(channel: str,
         assert not c2.state().homed  # position reference is not trusted across a restart
         assert all(r.world.truth(j).state is not ENABLED for j in JOINTS)
         # every drive's statusword was read by SDO (upload request 0x40, index 0x6041)
-        reads = {m.arbitration_id - 0x600 for _, m in r.recorder.since(t0)
-                 if 0x600 < m.arbitration_id < 0x680
-                 and bytes(m.data[:4]) == bytes([0x40, 0x41, 0x60, 0x00])}
+        reads = {
+            m.arbitration_id - 0x600
+            for _, m in r.recorder.since(t0)
+            if 0x600 < m.arbitration_id < 0x680
+            and bytes(m.data[:4]) == bytes([0x40, 0x41, 0x60, 0x00])
+        }
         assert reads == {r.node(j) for j in JOINTS}
+        c2.enable("test")
         with pytest.raises(WrongStateError, match="homed"):
-            c2.enable("test")
             c2.move_joints("test", _deg(1, 0, 0, 0), 1.0, 2.0)
 
 

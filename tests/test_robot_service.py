@@ -96,8 +96,9 @@ def test_client_drives_the_robot(ready: ServiceRig) -> None:
     r = c.move_joints(goal)
     assert r.move_id is not None and r.duration_s is not None and r.duration_s > 0
     seen: list[float] = []
-    st = c.wait_motion(r.move_id, on_progress=lambda s: seen.append(
-        s.motion.fraction if s.motion else 1.0))
+    st = c.wait_motion(
+        r.move_id, on_progress=lambda s: seen.append(s.motion.fraction if s.motion else 1.0)
+    )
     assert st.last_motion is not None and st.last_motion["result"] == "done"
     assert any(0.0 < f < 1.0 for f in seen)  # progress was visible while moving
     truth = ready.world.true_joints()
@@ -160,8 +161,12 @@ def test_bad_move_input_refused_naming_field_nothing_sent(
 def test_wildcard_selector_gets_errors_never_motion(ready: ServiceRig) -> None:
     t0 = time.monotonic()
     payload = b'{"q": [0.1, 0.1, 0.1, 10.0]}'
-    for selector in ("trusbot/v1/sim/robot/cmd/*", "trusbot/v1/sim/robot/**",
-                     "trusbot/v1/*/robot/cmd/move_joints", "trusbot/v1/sim/robot/cmd/move_$*"):
+    for selector in (
+        "trusbot/v1/sim/robot/cmd/*",
+        "trusbot/v1/sim/robot/**",
+        "trusbot/v1/*/robot/cmd/move_joints",
+        "trusbot/v1/sim/robot/cmd/move_$*",
+    ):
         replies = ready.raw(selector, payload)
         assert replies, selector
         assert all(r.err is not None for r in replies), selector
@@ -198,7 +203,8 @@ def test_state_kept_for_late_joiners_and_liveliness(svc: ServiceRig) -> None:
     with open_session(settings) as late:
         got: list[RobotState] = []
         sub = zext.declare_advanced_subscriber(
-            late, KEYS.robot_state,
+            late,
+            KEYS.robot_state,
             lambda s: got.append(RobotState.model_validate_json(s.payload.to_bytes())),
             history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
         )
@@ -212,12 +218,14 @@ def test_state_kept_for_late_joiners_and_liveliness(svc: ServiceRig) -> None:
 def test_events_published_for_commands(svc: ServiceRig) -> None:
     events: list[dict[str, object]] = []
     sub = svc.session.declare_subscriber(
-        KEYS.robot_event, lambda s: events.append(json.loads(s.payload.to_bytes())))
+        KEYS.robot_event, lambda s: events.append(json.loads(s.payload.to_bytes()))
+    )
     time.sleep(0.3)
     svc.client.enable()
     with pytest.raises(WrongStateError):
         svc.client.move_joints([0.0, 0.0, 0.0, 1.0])  # not homed
-    wait_for(lambda: any(e["kind"] == "rejection" for e in events), timeout_s=2.0,
-             what="rejection event")
+    wait_for(
+        lambda: any(e["kind"] == "rejection" for e in events), timeout_s=2.0, what="rejection event"
+    )
     sub.undeclare()
     assert any(e["kind"] == "command" and "enable" in str(e["message"]) for e in events)

@@ -144,14 +144,22 @@ class RobotController:
             drive.node.sdo.RESPONSE_TIMEOUT = config.can.sdo_timeout_s
             self.axes.append(
                 Axis(
-                    name=j.name, unit=j.unit, counts_per_unit=j.counts_per_unit,
-                    lower=j.lower, upper=j.upper, max_velocity=j.max_velocity,
-                    max_accel=j.max_accel, display_factor=1.0 / j.to_internal, drive=drive,
+                    name=j.name,
+                    unit=j.unit,
+                    counts_per_unit=j.counts_per_unit,
+                    lower=j.lower,
+                    upper=j.upper,
+                    max_velocity=j.max_velocity,
+                    max_accel=j.max_accel,
+                    display_factor=1.0 / j.to_internal,
+                    drive=drive,
                 )
             )
         k = config.kinematics
         T_flange = np.eye(4)
-        T_flange[:3, :3] = Rotation.from_euler("xyz", k.flange_rotation_deg, degrees=True).as_matrix()
+        T_flange[:3, :3] = Rotation.from_euler(
+            "xyz", k.flange_rotation_deg, degrees=True
+        ).as_matrix()
         T_flange[:3, 3] = k.flange_translation_mm
         self.kinematics = TrusKinematics(TrusKinematicsParams(T_flange=T_flange))
         self._setpoint = np.zeros(len(self.axes))
@@ -175,8 +183,10 @@ class RobotController:
         for ax in self.axes:
             snap = ax.drive.read_snapshot()
             self.events.emit(
-                "state", f"{ax.name}: drive found in {snap.state.value}",
-                node_id=ax.drive.node_id, statusword=snap.statusword,
+                "state",
+                f"{ax.name}: drive found in {snap.state.value}",
+                node_id=ax.drive.node_id,
+                statusword=snap.statusword,
             )
             if self.config.drive.configure_on_start:
                 ax.drive.configure(self._setup_for(ax), timeout_s=2.0)
@@ -204,7 +214,8 @@ class RobotController:
             software_limit_max=ax.to_counts(ax.upper + margin),
             max_profile_velocity=max(1, round(ax.max_velocity * ax.counts_per_unit * 1.1)),
             following_error_window=max(
-                1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)),
+                1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)
+            ),
             following_error_timeout_ms=d.following_error_timeout_ms,
             quick_stop_deceleration=max(1, round(ax.max_accel * 4 * ax.counts_per_unit)),
             quick_stop_option=d.quick_stop_option,
@@ -303,7 +314,8 @@ class RobotController:
             if age is None or age > limit:
                 if self._mode is not RobotMode.FAULT or not self._has_fault(ax.name, "silent"):
                     self._fault(
-                        ax.name, None,
+                        ax.name,
+                        None,
                         f"{ax.name} (node {ax.drive.node_id}) silent for "
                         f"{'ever' if age is None else f'{age * 1e3:.0f} ms'} "
                         f"(> {HEARTBEAT_LOSS_PERIODS} heartbeat periods)",
@@ -316,15 +328,23 @@ class RobotController:
             st = fb.state
             if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                 if not self._has_fault(ax.name, "drive-fault"):
-                    self._fault(ax.name, ax.drive.last_emcy,
-                                f"{ax.name}: drive reports {st.value}", tag="drive-fault")
+                    self._fault(
+                        ax.name,
+                        ax.drive.last_emcy,
+                        f"{ax.name}: drive reports {st.value}",
+                        tag="drive-fault",
+                    )
             elif (
                 self._mode in (RobotMode.ENABLED, RobotMode.MOVING, RobotMode.HOMING)
                 and st is not State.OPERATION_ENABLED
                 and fb.mono_time > self._powered_since
             ):
-                self._fault(ax.name, None, f"{ax.name}: drive left operation enabled ({st.value})",
-                            tag="drive-state")
+                self._fault(
+                    ax.name,
+                    None,
+                    f"{ax.name}: drive left operation enabled ({st.value})",
+                    tag="drive-state",
+                )
 
     def _has_fault(self, source: str, tag: str) -> bool:
         return any(f.source == source and f.message.startswith(tag) for f in self._fault_tags)
@@ -346,7 +366,8 @@ class RobotController:
             self.events.emit(
                 "rejection",
                 f"no command from {m.client} within its {m.watchdog_s:g} s watchdog: motion held",
-                move_id=m.move_id, client=m.client,
+                move_id=m.move_id,
+                client=m.client,
             )
         q, _qd = m.trajectory.sample(t)
         self._check_step(q)
@@ -356,16 +377,23 @@ class RobotController:
         if t >= m.trajectory.duration_s:
             actual = np.array([ax.position() or 0.0 for ax in self.axes])
             goal = m.trajectory.q_goal
-            tol = np.array([self.config.loop.position_tolerance * self._joint_cfg(ax.name).to_internal
-                            for ax in self.axes])
+            tol = np.array(
+                [
+                    self.config.loop.position_tolerance * self._joint_cfg(ax.name).to_internal
+                    for ax in self.axes
+                ]
+            )
             if np.all(np.abs(actual - goal) <= tol):
                 self._finish_motion("held" if m.held else "done")
             elif t > m.trajectory.duration_s + self.config.loop.settle_timeout_s:
                 err = np.abs(actual - goal)
                 worst = int(np.argmax(err / tol))
-                self._fault(self.axes[worst].name, None,
-                            f"{self.axes[worst].name} did not settle at its target: error "
-                            f"{self.axes[worst].display(float(err[worst]))}")
+                self._fault(
+                    self.axes[worst].name,
+                    None,
+                    f"{self.axes[worst].name} did not settle at its target: error "
+                    f"{self.axes[worst].display(float(err[worst]))}",
+                )
 
     def _check_step(self, q: np.ndarray) -> None:
         """Safety 2 guard: a setpoint step faster than the joint's velocity limit is never sent."""
@@ -387,14 +415,19 @@ class RobotController:
         if m is None:
             return
         self._generation += 1
-        self._last_motion = {"move_id": m.move_id, "kind": m.kind, "result": result,
-                             "message": message}
+        self._last_motion = {
+            "move_id": m.move_id,
+            "kind": m.kind,
+            "result": result,
+            "message": message,
+        }
         self._motion = None
         self._last_step = None
         if self._mode in (RobotMode.MOVING, RobotMode.HOMING):
             self._set_mode(RobotMode.ENABLED, f"{m.kind} {m.move_id} {result}")
-        self.events.emit("state", f"{m.kind} {m.move_id} {result}", move_id=m.move_id,
-                         result=result)
+        self.events.emit(
+            "state", f"{m.kind} {m.move_id} {result}", move_id=m.move_id, result=result
+        )
 
     # ================================================================= faults and stop
     @property
@@ -411,8 +444,9 @@ class RobotController:
                     log.exception("quick stop of %s failed", ax.name)
             text = f"{tag}: {message}" if tag else message
             self._generation += 1
-            self._faults.append(FaultInfo(source=source, code=code, message=text,
-                                          wall_time=time.time()))
+            self._faults.append(
+                FaultInfo(source=source, code=code, message=text, wall_time=time.time())
+            )
             if self._motion is not None:
                 self._finish_motion("fault", message)
             for ax in self.axes:
@@ -422,16 +456,26 @@ class RobotController:
         self.events.emit("fault", message, source=source, code=code)
 
     def _library_error(self, where: str, exc: BaseException) -> None:
-        self._fault(where, None, f"exception in {where}: {type(exc).__name__}: {exc}",
-                    tag="library")
+        self._fault(
+            where, None, f"exception in {where}: {type(exc).__name__}: {exc}", tag="library"
+        )
 
     def _on_emcy(self, drive: Cia402Drive, code: int, register: int) -> None:
-        self.events.emit("emcy", f"{drive.name}: EMCY 0x{code:04X}", node_id=drive.node_id,
-                         code=code, register=register)
+        self.events.emit(
+            "emcy",
+            f"{drive.name}: EMCY 0x{code:04X}",
+            node_id=drive.node_id,
+            code=code,
+            register=register,
+        )
         if code & 0xFF00 == 0:
             return  # error reset / no error
-        self._fault(drive.name, code, f"{drive.name}: EMCY 0x{code:04X} (register 0x{register:02X})",
-                    tag="emcy")
+        self._fault(
+            drive.name,
+            code,
+            f"{drive.name}: EMCY 0x{code:04X} (register 0x{register:02X})",
+            tag="emcy",
+        )
 
     def stop(self, client: str) -> RobotState:
         """Quick-stop every drive now and latch STOPPED until clear_fault (safety 11)."""
@@ -453,8 +497,9 @@ class RobotController:
         if mode in (RobotMode.ENABLED,) and old not in (RobotMode.MOVING, RobotMode.HOMING):
             self._powered_since = time.monotonic()
         if old is not mode:
-            self.events.emit("state", f"{old.value} -> {mode.value}: {why}",
-                             old=old.value, new=mode.value)
+            self.events.emit(
+                "state", f"{old.value} -> {mode.value}: {why}", old=old.value, new=mode.value
+            )
 
     _powered_since: float = 0.0
 
@@ -470,22 +515,27 @@ class RobotController:
         if self._mode in modes:
             return
         if self._mode in (RobotMode.MOVING, RobotMode.HOMING):
-            raise BusyError(f"cannot {action}: robot is {self._mode.value}; stop or wait",
-                            {"mode": self._mode.value})
+            raise BusyError(
+                f"cannot {action}: robot is {self._mode.value}; stop or wait",
+                {"mode": self._mode.value},
+            )
         if self._mode is RobotMode.FAULT:
             raise FaultError(
                 f"cannot {action}: robot is in FAULT ({self._fault_summary()}); clear_fault first",
-                {"mode": self._mode.value})
+                {"mode": self._mode.value},
+            )
         raise WrongStateError(
             f"cannot {action} while {self._mode.value} (needs {', '.join(m.value for m in modes)})",
-            {"mode": self._mode.value})
+            {"mode": self._mode.value},
+        )
 
     def _fault_summary(self) -> str:
         return "; ".join(f.message for f in self._faults[-3:]) or "no detail"
 
     def _reject(self, client: str, command: str, err: Exception) -> None:
-        self.events.emit("rejection", f"{command} from {client} refused: {err}",
-                         client=client, command=command)
+        self.events.emit(
+            "rejection", f"{command} from {client} refused: {err}", client=client, command=command
+        )
 
     def enable(self, client: str) -> RobotState:
         with self._lock:
@@ -511,10 +561,12 @@ class RobotController:
                 if self._mode is RobotMode.STARTING:
                     self._set_mode(RobotMode.DISABLED, f"enable failed: {exc}")
             if isinstance(exc, LimitMismatchError):
-                raise WrongStateError(f"enable blocked: drive limits differ: {exc}",
-                                      {"node_id": exc.node_id}) from None
-            raise FaultError(f"enable failed: {exc}",
-                             {"node_id": getattr(exc, "node_id", None)}) from None
+                raise WrongStateError(
+                    f"enable blocked: drive limits differ: {exc}", {"node_id": exc.node_id}
+                ) from None
+            raise FaultError(
+                f"enable failed: {exc}", {"node_id": getattr(exc, "node_id", None)}
+            ) from None
         with self._lock:
             self._setpoint = np.array([ax.position() or 0.0 for ax in self.axes])
             if self._mode is RobotMode.STARTING:
@@ -538,11 +590,11 @@ class RobotController:
             self._require(RobotMode.FAULT, RobotMode.STOPPED, action="clear_fault")
         self.events.emit("command", f"clear_fault by {client}", client=client)
         limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
-        silent = [ax.name for ax in self.axes
-                  if (age := ax.drive.heartbeat_age()) is None or age > limit]
+        silent = [
+            ax.name for ax in self.axes if (age := ax.drive.heartbeat_age()) is None or age > limit
+        ]
         if silent:
-            raise FaultError(f"cannot clear: {', '.join(silent)} still silent",
-                             {"joints": silent})
+            raise FaultError(f"cannot clear: {', '.join(silent)} still silent", {"joints": silent})
         try:
             for ax in self.axes:
                 st = ax.drive.state()
@@ -563,8 +615,12 @@ class RobotController:
             self._interlocks = Interlocks(needle_inserted=needle_inserted)
             self._generation += 1
         if was != needle_inserted:
-            self.events.emit("command", f"needle-inserted interlock {'on' if needle_inserted else 'off'} by {client}",
-                             client=client, needle_inserted=needle_inserted)
+            self.events.emit(
+                "command",
+                f"needle-inserted interlock {'on' if needle_inserted else 'off'} by {client}",
+                client=client,
+                needle_inserted=needle_inserted,
+            )
         with self._lock:
             if needle_inserted and self._mode in (RobotMode.MOVING, RobotMode.HOMING):
                 moving = True
@@ -579,50 +635,71 @@ class RobotController:
         n = len(self.axes)
         if len(q) != n:
             raise InvalidArgumentError(
-                f"field 'q' needs {n} values ({', '.join(a.name for a in self.axes)}), got {len(q)}",
-                {"field": "q", "expected": n, "got": len(q)})
+                f"field 'q' needs {n} values ({', '.join(a.name for a in self.axes)}), "
+                f"got {len(q)}",
+                {"field": "q", "expected": n, "got": len(q)},
+            )
         goal = np.asarray(q, dtype=np.float64)
         if not np.all(np.isfinite(goal)):
             raise InvalidArgumentError("field 'q' has a non-finite value", {"field": "q"})
         for i, ax in enumerate(self.axes):
             msg = ax.check_limits(float(goal[i]))
             if msg is not None:
-                raise OutOfLimitsError(msg, {"field": f"q.{i}", "joint": ax.name,
-                                             "value": float(goal[i]),
-                                             "lower": ax.lower, "upper": ax.upper})
+                raise OutOfLimitsError(
+                    msg,
+                    {
+                        "field": f"q.{i}",
+                        "joint": ax.name,
+                        "value": float(goal[i]),
+                        "lower": ax.lower,
+                        "upper": ax.upper,
+                    },
+                )
         return goal
 
-    def move_joints(self, client: str, q: list[float], speed_scale: float,
-                    watchdog_s: float) -> tuple[RobotState, int, float]:
+    def move_joints(
+        self, client: str, q: list[float], speed_scale: float, watchdog_s: float
+    ) -> tuple[RobotState, int, float]:
         goal = self._check_goal(client, "move_joints", q)  # safety 1
         with self._lock:
             self._require(RobotMode.ENABLED, action="move")
             if not all(ax.homed for ax in self.axes):  # safety 9
                 unhomed = [ax.name for ax in self.axes if not ax.homed]
-                raise WrongStateError(f"absolute moves are refused until homed ({', '.join(unhomed)} not homed)",
-                                      {"joints": unhomed})
+                raise WrongStateError(
+                    f"absolute moves are refused until homed ({', '.join(unhomed)} not homed)",
+                    {"joints": unhomed},
+                )
             start = self._setpoint.copy()
             if self._interlocks.needle_inserted and np.any(np.abs(goal - start) > 1e-9):
                 raise InterlockError(  # safety 10: every joint moves the guide (rigid on the probe)
-                    "needle-inserted interlock is set: motion that moves the needle guide is refused",
-                    {"interlock": "needle_inserted"})
+                    "needle-inserted interlock is set: "
+                    "motion that moves the needle guide is refused",
+                    {"interlock": "needle_inserted"},
+                )
             v = np.array([ax.max_velocity for ax in self.axes]) * speed_scale
             a = np.array([ax.max_accel for ax in self.axes]) * speed_scale
             traj = JointTrajectory(start, goal, v, a)
             now = time.monotonic()
             self._move_seq += 1
-            self._motion = Motion(self._move_seq, "move", goal, traj, now, client, watchdog_s,
-                                  now + watchdog_s)
+            self._motion = Motion(
+                self._move_seq, "move", goal, traj, now, client, watchdog_s, now + watchdog_s
+            )
             self._last_step = (start.copy(), now)
             self._commander = client
             self._set_mode(RobotMode.MOVING, f"move {self._move_seq} by {client}")
             state = self._state_locked(now)
-        self.events.emit("command", f"move_joints {self._move_seq} by {client}",
-                         client=client, goal=goal.tolist(), duration_s=traj.duration_s)
+        self.events.emit(
+            "command",
+            f"move_joints {self._move_seq} by {client}",
+            client=client,
+            goal=goal.tolist(),
+            duration_s=traj.duration_s,
+        )
         return state, self._move_seq, traj.duration_s
 
-    def move_pose(self, client: str, T_R_P: list[list[float]], speed_scale: float,
-                  watchdog_s: float) -> tuple[RobotState, int, float]:
+    def move_pose(
+        self, client: str, T_R_P: list[list[float]], speed_scale: float, watchdog_s: float
+    ) -> tuple[RobotState, int, float]:
         lower = tuple(ax.lower for ax in self.axes)
         upper = tuple(ax.upper for ax in self.axes)
         limits = JointLimits(lower=lower, upper=upper)  # type: ignore[arg-type]
@@ -631,24 +708,37 @@ class RobotController:
         except UnreachablePoseError as exc:
             raise OutOfLimitsError(f"pose unreachable: {exc}", {"field": "T_R_P"}) from None
         except JointLimitError as exc:
-            raise OutOfLimitsError(f"pose needs {exc}", {"field": "T_R_P", "joint": exc.joint}) from None
+            raise OutOfLimitsError(
+                f"pose needs {exc}", {"field": "T_R_P", "joint": exc.joint}
+            ) from None
         except ValueError as exc:
             raise InvalidArgumentError(f"field 'T_R_P': {exc}", {"field": "T_R_P"}) from None
         return self.move_joints(client, [float(x) for x in q], speed_scale, watchdog_s)
 
     def home(self, client: str, watchdog_s: float) -> tuple[RobotState, int, float]:
-        moving_methods = [ax.name for ax in self.axes
-                          if self._joint_cfg(ax.name).homing_method in (17, 18)]
+        moving_methods = [
+            ax.name for ax in self.axes if self._joint_cfg(ax.name).homing_method in (17, 18)
+        ]
         with self._lock:
             self._require(RobotMode.ENABLED, action="home")
             if self._interlocks.needle_inserted and moving_methods:
                 raise InterlockError(
-                    f"needle-inserted interlock is set: homing {', '.join(moving_methods)} moves the guide",
-                    {"interlock": "needle_inserted"})
+                    f"needle-inserted interlock is set: homing {', '.join(moving_methods)} "
+                    "moves the guide",
+                    {"interlock": "needle_inserted"},
+                )
             self._move_seq += 1
             now = time.monotonic()
-            m = Motion(self._move_seq, "home", np.zeros(len(self.axes)), None, now, client,
-                       watchdog_s, now + watchdog_s)
+            m = Motion(
+                self._move_seq,
+                "home",
+                np.zeros(len(self.axes)),
+                None,
+                now,
+                client,
+                watchdog_s,
+                now + watchdog_s,
+            )
             self._motion = m
             self._commander = client
             self._set_mode(RobotMode.HOMING, f"home {m.move_id} by {client}")
@@ -677,8 +767,10 @@ class RobotController:
                     if attained:
                         pending.remove(ax)
                 if time.monotonic() > deadline:
-                    raise DriverError(f"homing not finished within {m.watchdog_s:g} s: "
-                                      f"{', '.join(a.name for a in pending)}")
+                    raise DriverError(
+                        f"homing not finished within {m.watchdog_s:g} s: "
+                        f"{', '.join(a.name for a in pending)}"
+                    )
                 time.sleep(0.005)
             for ax in self.axes:
                 fb = ax.drive.feedback
@@ -713,9 +805,13 @@ class RobotController:
             if cached is not None and cached[0] == key:
                 return cached[1]
             st = self._state_locked(time.monotonic())
-            data = CommandReply.model_construct(
-                command="state", message="ok", state=st, move_id=None, duration_s=None
-            ).model_dump_json().encode()
+            data = (
+                CommandReply.model_construct(
+                    command="state", message="ok", state=st, move_id=None, duration_s=None
+                )
+                .model_dump_json()
+                .encode()
+            )
             self._reply_cache = (key, data)
             return data
 
@@ -746,37 +842,59 @@ class RobotController:
                 st, pos, vel = "unknown", math.nan, 0.0
             positions.append(pos)
             limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
-            joints.append(JointState.model_construct(
-                name=ax.name, unit=ax.unit, position=pos if math.isfinite(pos) else 0.0,
-                velocity=vel, setpoint=float(self._setpoint[i]), lower_limit=ax.lower,
-                upper_limit=ax.upper, homed=ax.homed,
-                drive=DriveState.model_construct(
-                    node_id=ax.drive.node_id, cia402_state=st,
-                    statusword=fb.statusword if fb else 0,
-                    mode_display=fb.mode_display if fb else 0,
-                    following_error_counts=fb.following_error_counts if fb else 0,
-                    heartbeat_age_s=age, online=age is not None and age <= limit,
-                    emcy_code=ax.drive.last_emcy,
-                ),
-            ))
+            joints.append(
+                JointState.model_construct(
+                    name=ax.name,
+                    unit=ax.unit,
+                    position=pos if math.isfinite(pos) else 0.0,
+                    velocity=vel,
+                    setpoint=float(self._setpoint[i]),
+                    lower_limit=ax.lower,
+                    upper_limit=ax.upper,
+                    homed=ax.homed,
+                    drive=DriveState.model_construct(
+                        node_id=ax.drive.node_id,
+                        cia402_state=st,
+                        statusword=fb.statusword if fb else 0,
+                        mode_display=fb.mode_display if fb else 0,
+                        following_error_counts=fb.following_error_counts if fb else 0,
+                        heartbeat_age_s=age,
+                        online=age is not None and age <= limit,
+                        emcy_code=ax.drive.last_emcy,
+                    ),
+                )
+            )
         motion = None
         m = self._motion
         if m is not None:
             dur = m.trajectory.duration_s if m.trajectory is not None else 0.0
             el = m.t_traj if m.trajectory is not None else now - m.start
             motion = MotionProgress.model_construct(
-                move_id=m.move_id, kind=m.kind, goal=[float(x) for x in m.goal],
+                move_id=m.move_id,
+                kind=m.kind,
+                goal=[float(x) for x in m.goal],
                 fraction=min(1.0, el / dur) if dur > 0 else (0.0 if m.kind == "home" else 1.0),
-                elapsed_s=el, duration_s=dur,
+                elapsed_s=el,
+                duration_s=dur,
             )
         T = None
         if len(positions) == 4 and all(math.isfinite(p) for p in positions):
             T = self.kinematics.fk(np.array(positions)).tolist()
         # Built from the service's own values: constructed without re-validation (hot path).
         return RobotState.model_construct(
-            system=self.config.system.name, seq=self._seq, mono_time=now, wall_time=time.time(),
-            mode=self._mode, homed=all(ax.homed for ax in self.axes), joints=joints,
-            interlocks=self._interlocks, faults=list(self._faults), motion=motion,
-            last_motion=self._last_motion, commander=self._commander, T_R_P=T,
-            loop_rate_hz=self.config.loop.rate_hz, loop_overruns=self.stats.overruns,
+            system=self.config.system.name,
+            seq=self._seq,
+            mono_time=now,
+            wall_time=time.time(),
+            mode=self._mode,
+            homed=all(ax.homed for ax in self.axes),
+            joints=joints,
+            interlocks=self._interlocks,
+            faults=list(self._faults),
+            motion=motion,
+            last_motion=self._last_motion,
+            commander=self._commander,
+            T_R_P=T,
+            loop_rate_hz=self.config.loop.rate_hz,
+            loop_overruns=self.stats.overruns,
         )

@@ -34,8 +34,12 @@ class EventSink:
         with self._lock:
             self._seq += 1
             ev = Event(
-                seq=self._seq, mono_time=time.monotonic(), wall_time=time.time(),
-                kind=kind, message=message, details={k: _plain(v) for k, v in details.items()},
+                seq=self._seq,
+                mono_time=time.monotonic(),
+                wall_time=time.time(),
+                kind=kind,
+                message=message,
+                details={k: _plain(v) for k, v in details.items()},
             )
             self._q.put(ev)
         level = logging.WARNING if kind in ("fault", "emcy", "rejection") else logging.INFO

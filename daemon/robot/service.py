@@ -65,11 +65,9 @@ class RobotService:
         cfg = self.config
         self.session = self._stack.enter_context(open_session(cfg.zenoh))
         session = self.session
-        event_pub = session.declare_publisher(self.keys.robot_event,
-                                              encoding=encoding_of(Event))
+        event_pub = session.declare_publisher(self.keys.robot_event, encoding=encoding_of(Event))
         self._stack.callback(event_pub.undeclare)
-        events = EventSink(AuditLog(cfg.audit.path),
-                           lambda ev: event_pub.put(encode(ev)))
+        events = EventSink(AuditLog(cfg.audit.path), lambda ev: event_pub.put(encode(ev)))
         self._stack.callback(events.close)
         ctrl = RobotController(cfg, events)
         self.controller = ctrl
@@ -78,12 +76,16 @@ class RobotService:
         commands = self._commands(ctrl)
         server = CommandServer(session, commands, on_error=self._rejected)
         self.server = server
-        server.add_catch_all(self.keys.robot_cmd("x").rsplit("/", 1)[0] + "/**",
-                             {c.key for c in commands})
+        server.add_catch_all(
+            self.keys.robot_cmd("x").rsplit("/", 1)[0] + "/**", {c.key for c in commands}
+        )
         self._stack.callback(server.close)
         self._state_pub = zext.declare_advanced_publisher(
-            session, self.keys.robot_state, encoding=encoding_of(RobotState),
-            cache=zext.CacheConfig(max_samples=1), publisher_detection=True,
+            session,
+            self.keys.robot_state,
+            encoding=encoding_of(RobotState),
+            cache=zext.CacheConfig(max_samples=1),
+            publisher_detection=True,
         )
         self._stack.callback(self._state_pub.undeclare)
         t = threading.Thread(target=self._publish_state, name="state-pub", daemon=True)
@@ -92,13 +94,17 @@ class RobotService:
         self._stack.callback(self._stop.set)
         token = session.liveliness().declare_token(self.keys.alive("robot"))
         self._stack.callback(token.undeclare)
-        log.info("robot service up: system %s, %d joints, zenoh listen %s connect %s",
-                 cfg.system.name, len(cfg.joints), cfg.zenoh.listen, cfg.zenoh.connect)
+        log.info(
+            "robot service up: system %s, %d joints, zenoh listen %s connect %s",
+            cfg.system.name,
+            len(cfg.joints),
+            cfg.zenoh.listen,
+            cfg.zenoh.connect,
+        )
 
     def _rejected(self, key: str, err: TrusbotError) -> None:
         if self.controller is not None:
-            self.controller.events.emit("rejection", f"{key}: {err}", key=key,
-                                        code=err.code.value)
+            self.controller.events.emit("rejection", f"{key}: {err}", key=key, code=err.code.value)
 
     def _publish_state(self) -> None:
         period = 1.0 / self.config.loop.state_publish_hz
@@ -114,10 +120,16 @@ class RobotService:
     def _commands(self, ctrl: RobotController) -> list[Command]:
         k = self.keys.robot_cmd
 
-        def reply(name: str, st: RobotState, msg: str = "ok", move_id: int | None = None,
-                  duration_s: float | None = None) -> CommandReply:
-            return CommandReply(command=name, message=msg, state=st, move_id=move_id,
-                                duration_s=duration_s)
+        def reply(
+            name: str,
+            st: RobotState,
+            msg: str = "ok",
+            move_id: int | None = None,
+            duration_s: float | None = None,
+        ) -> CommandReply:
+            return CommandReply(
+                command=name, message=msg, state=st, move_id=move_id, duration_s=duration_s
+            )
 
         def state(r: EmptyRequest) -> Encoded:
             return Encoded(ctrl.state_reply_json(r.client), encoding_of(CommandReply))
@@ -143,8 +155,9 @@ class RobotService:
             return reply("move_joints", st, "moving", mid, dur)
 
         def move_pose(r: MovePoseRequest) -> CommandReply:
-            st, mid, dur = ctrl.move_pose(r.client, [list(x) for x in r.T_R_P], r.speed_scale,
-                                          r.watchdog_s)
+            st, mid, dur = ctrl.move_pose(
+                r.client, [list(x) for x in r.T_R_P], r.speed_scale, r.watchdog_s
+            )
             return reply("move_pose", st, "moving", mid, dur)
 
         def set_interlock(r: SetInterlockRequest) -> CommandReply:
@@ -154,6 +167,7 @@ class RobotService:
             def run(r):  # type: ignore[no-untyped-def]
                 ctrl.touch(r.client)  # any request of the commander renews its watchdog
                 return fn(r)
+
             return run
 
         commands = [
