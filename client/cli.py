@@ -41,7 +41,7 @@ ConnectOpt = Annotated[
     typer.Option("--connect", "-e", help="zenoh endpoint of the services (repeatable)."),
 ]
 SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key expressions.")]
-DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
+DEFAULT_CONNECT = ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]  # robot and guidance services
 
 
 def _setup_logging(verbose: bool, quiet: bool = False) -> None:
@@ -86,11 +86,73 @@ def up(
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Start every service (and with --sim the simulated world) on this machine."""
-    from daemon.launch import run_robot
+    from daemon.launch import run_services
 
     _setup_logging(verbose, quiet=demo)
-    code = run_robot(_load(config, sim), sim=sim, demo=demo)
+    code = run_services(_load(config, sim), sim=sim, demo=demo)
     raise typer.Exit(code)
+
+
+@app.command()
+def guided(
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
+    sim: Annotated[bool, typer.Option("--sim", help="Use the simulated probe.")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run the guidance service (frame grabber, calibrations, scans, targeting)."""
+    from daemon.launch import run_services
+
+    _setup_logging(verbose)
+    raise typer.Exit(run_services(_load(config, sim), sim=sim, demo=False, robot=False))
+
+
+@app.command()
+def frame(
+    save: Annotated[Path, typer.Option("--save", help="PNG file to write.")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Save what the probe sees now (the guidance service's latest frame) as PNG."""
+    import base64
+    import os
+    import tempfile
+
+    from protocol.client import call
+    from protocol.keys import Keys
+    from protocol.messages import EmptyRequest, FrameReply
+
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    try:
+        with open_session(settings) as session:
+            reply = call(
+                session,
+                Keys(system).guidance_cmd("frame"),
+                EmptyRequest(client="cli"),
+                FrameReply,
+                5.0,
+            )
+    except TrusbotError as exc:
+        _fail(exc)
+        return
+    data = base64.b64decode(reply.png_base64)
+    fd, tmp = tempfile.mkstemp(dir=save.parent if str(save.parent) else ".", suffix=".png.tmp")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, save)
+    i = reply.info
+    pose = (
+        "unknown"
+        if i.T_R_P is None
+        else "probe at "
+        + ", ".join(f"{x:.1f}" for x in (i.T_R_P[0][3], i.T_R_P[1][3], i.T_R_P[2][3]))
+        + " mm"
+    )
+    console.print(
+        f"saved {save}: frame {i.seq} {i.width}x{i.height}, depth {i.depth_mm} mm, "
+        f"{pose}, {i.dropped} dropped"
+    )
 
 
 # ------------------------------------------------------------------------- robot client

@@ -271,6 +271,28 @@ class SimSettings(Strict):
     tick_hz: Annotated[float, Field(ge=50.0, le=2000.0)] = 500.0
 
 
+class GrabberSettings(Strict):
+    """The frame grabber of the guidance service (``drivers.grabber`` backends)."""
+
+    backend: Literal["sim", "opencv", "sequence"] = "sim"
+    device: str = "0"
+    """OpenCV: V4L2 index or path, URL or video file; sequence: a PLUS .igs.mha file."""
+    fps: Annotated[float, Field(gt=0.0, le=240.0)] = 30.0
+    depth_mm: Annotated[float, Field(gt=0.0, le=300.0)] = 60.0
+    """The scanner's depth setting (each has its own mm/px, scaling about the isocenter)."""
+
+
+class GuidanceSettings(Strict):
+    zenoh: ZenohSettings = ZenohSettings(
+        listen=["tcp/127.0.0.1:7448"], connect=["tcp/127.0.0.1:7447"]
+    )
+    grabber: GrabberSettings = GrabberSettings()
+    frame_publish_hz: Annotated[float, Field(gt=0.0, le=120.0)] = 15.0
+    storage_dir: Path = Path("var/guidance")
+    sim_scene: Literal["plane", "grid", "gelatin", "stylet"] = "plane"
+    """With --sim: the phantom in the simulated tank at start."""
+
+
 class RobotConfig(Strict):
     system: SystemSettings = SystemSettings()
     zenoh: ZenohSettings = ZenohSettings(listen=["tcp/127.0.0.1:7447"])
@@ -280,6 +302,7 @@ class RobotConfig(Strict):
     kinematics: KinematicsSettings = KinematicsSettings()
     audit: AuditSettings = AuditSettings()
     sim: SimSettings = SimSettings()
+    guidance: GuidanceSettings = GuidanceSettings()
     joints: Annotated[list[Joint], Field(min_length=1, max_length=16)]
 
     @model_validator(mode="after")

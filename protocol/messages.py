@@ -166,6 +166,32 @@ class ErrorReply(Message):
     details: dict[str, Any] = Field(default_factory=dict)
 
 
+class FrameInfo(Message):
+    """Metadata of a frame: the attachment of ``guidance/frame`` samples and of FrameReply.
+
+    ``T_R_P`` and ``joints`` are the robot's MEASURED state closest before acquisition (None when
+    no robot state was known); ``robot_age_s`` is how old that state was at acquisition.
+    """
+
+    seq: int
+    timestamp_s: float
+    wall_time_s: float
+    width: int
+    height: int
+    dropped: int
+    depth_mm: float | None
+    source: str
+    T_R_P: list[list[float]] | None = None
+    joints: list[float] | None = None
+    robot_moving: bool | None = None
+    robot_age_s: float | None = None
+
+
+class FrameReply(Message):
+    info: FrameInfo
+    png_base64: str
+
+
 REQUEST_MODELS: dict[str, type[Request]] = {
     "enable": EmptyRequest,
     "disable": EmptyRequest,

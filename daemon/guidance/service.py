@@ -1,0 +1,135 @@
+"""The guidance service (``trusbot guided``): frame grabber, calibrations, scans, targeting.
+
+It owns the grabber and moves the robot only through the robot service's commands (its own
+zenoh session, identity ``guidance``), as the paper's image-guidance computer talks to the robot
+computer over TCP/IP. Frames are paired with the robot's measured state (``robot/state``).
+"""
+
+from __future__ import annotations
+
+import base64
+import logging
+import threading
+import time
+from contextlib import ExitStack
+from typing import Any
+
+import zenoh
+from zenoh import ext as zext
+
+from daemon.config import RobotConfig
+from daemon.guidance.frames import FrameSource, png_bytes
+from daemon.rpc import Command, CommandServer
+from drivers.grabber import FrameGrabber, open_grabber
+from protocol.client import RobotClient
+from protocol.codec import encoding_of
+from protocol.errors import NotFoundError, TrusbotError
+from protocol.keys import Keys
+from protocol.messages import EmptyRequest, FrameReply, RobotState
+from protocol.zenoh_config import open_session
+
+log = logging.getLogger(__name__)
+
+
+class GuidanceService:
+    """Use as ``with GuidanceService(cfg, grabber) as svc:``; ``grabber`` None opens the
+    configured backend (``sim`` needs one injected: the simulated probe world's renderer)."""
+
+    def __init__(self, config: RobotConfig, grabber: FrameGrabber | None = None) -> None:
+        self.config = config
+        self.keys = Keys(config.system.name)
+        self._grabber = grabber
+        self._stack = ExitStack()
+        self._state_lock = threading.Lock()
+        self._robot_state: RobotState | None = None
+        self._robot_state_t = 0.0
+        self.session: zenoh.Session | None = None
+        self.frames: FrameSource | None = None
+        self.robot: RobotClient | None = None
+        self.sim_world: Any = None
+        """With --sim: the simulated probe world (ground truth for tests; never read here)."""
+
+    def __enter__(self) -> GuidanceService:
+        try:
+            self._open()
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def _open(self) -> None:
+        g = self.config.guidance
+        self.session = self._stack.enter_context(open_session(g.zenoh))
+        session = self.session
+        self.robot = RobotClient(session, self.config.system.name, client_id="guidance")
+        sub = zext.declare_advanced_subscriber(
+            session,
+            self.keys.robot_state,
+            self._on_robot_state,
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+        self._stack.callback(sub.undeclare)
+        grabber = self._grabber or self._open_grabber()
+        pub = session.declare_publisher(
+            self.keys.frame, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._stack.callback(pub.undeclare)
+        self.frames = FrameSource(grabber, self.robot_state, pub, g.frame_publish_hz)
+        self.frames.start()
+        self._stack.callback(self.frames.close)
+        server = CommandServer(session, self._commands(), on_error=self._rejected)
+        self._stack.callback(server.close)
+        prefix = self.keys.guidance_cmd("x").rsplit("/", 1)[0]
+        server.add_catch_all(prefix + "/**", {c.key for c in self._commands()})
+        token = session.liveliness().declare_token(self.keys.alive("guidance"))
+        self._stack.callback(token.undeclare)
+        log.info(
+            "guidance service up: grabber %s, zenoh listen %s connect %s",
+            grabber.source,
+            g.zenoh.listen,
+            g.zenoh.connect,
+        )
+
+    def _open_grabber(self) -> FrameGrabber:
+        gs = self.config.guidance.grabber
+        if gs.backend == "sim":
+            raise ValueError("grabber backend 'sim' needs the simulated world (run with --sim)")
+        if gs.backend == "opencv":
+            return open_grabber("opencv", device=gs.device, fps=gs.fps)
+        return open_grabber("sequence", path=gs.device)
+
+    def _on_robot_state(self, sample: zenoh.Sample) -> None:
+        try:
+            st = RobotState.model_validate_json(sample.payload.to_bytes())
+        except ValueError:
+            log.warning("unreadable robot state sample")
+            return
+        with self._state_lock:
+            self._robot_state = st
+            self._robot_state_t = time.monotonic()
+
+    def robot_state(self) -> tuple[RobotState | None, float]:
+        """The latest robot state and the monotonic time it was received."""
+        with self._state_lock:
+            return self._robot_state, self._robot_state_t
+
+    def _rejected(self, key: str, err: TrusbotError) -> None:
+        log.warning("rejected %s: %s", key, err)
+
+    def _commands(self) -> list[Command]:
+        k = self.keys.guidance_cmd
+
+        def frame(_r: EmptyRequest) -> FrameReply:
+            assert self.frames is not None
+            f = self.frames.latest()
+            if f is None:
+                raise NotFoundError("no frame grabbed yet")
+            return FrameReply(info=f.info, png_base64=base64.b64encode(png_bytes(f.image)).decode())
+
+        return [Command(k("frame"), EmptyRequest, frame)]
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+
+__all__ = ["GuidanceService", "encoding_of"]

@@ -1,0 +1,74 @@
+"""The whole simulated system in one test process: simulated drives, robot service, guidance
+service with the simulated probe, and a client session connected to both services."""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from daemon.config import RobotConfig
+from daemon.guidance.service import GuidanceService
+from daemon.launch import prepare_sim_probe, start_guidance
+from daemon.robot.service import RobotService
+from protocol.client import RobotClient
+from protocol.messages import RobotMode
+from protocol.zenoh_config import ZenohSettings, open_session
+from simulators.robot_world import SimRobotWorld
+from tests.conftest import free_port
+from tests.robot_rig import make_config, wait_for
+
+
+def stack_config(channel: str, tmp_path: Path, **overrides: Any) -> RobotConfig:
+    robot_port, guidance_port = free_port(), free_port()
+    cfg = make_config(channel, tmp_path, port=robot_port, **overrides)
+    data = cfg.model_dump(mode="python")
+    data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{guidance_port}"]
+    data["guidance"]["zenoh"]["connect"] = [f"tcp/127.0.0.1:{robot_port}"]
+    data["guidance"]["storage_dir"] = tmp_path / "guidance"
+    return RobotConfig.model_validate(data)
+
+
+class StackRig:
+    def __init__(self, channel: str, tmp_path: Path, **overrides: Any) -> None:
+        self.config = stack_config(channel, tmp_path, **overrides)
+        self.stack = ExitStack()
+        try:
+            probe = prepare_sim_probe(self.config)
+            self.world = self.stack.enter_context(SimRobotWorld(self.config))
+            self.robot_service = self.stack.enter_context(RobotService(self.config))
+            assert self.robot_service.session is not None
+            self.world.publish_truth(self.robot_service.session, self.robot_service.keys)
+            svc = start_guidance(self.stack, self.config, sim=True, world=probe)
+            assert isinstance(svc, GuidanceService)
+            self.guidance = svc
+            endpoints = self.config.zenoh.listen + self.config.guidance.zenoh.listen
+            self.session: zenoh.Session = self.stack.enter_context(
+                open_session(ZenohSettings(connect=endpoints))
+            )
+            self.robot = RobotClient(self.session, client_id="ws1")
+            wait_for(lambda: self.robot.state().mode is RobotMode.DISABLED, what="start-up")
+        except BaseException:
+            self.stack.close()
+            raise
+
+    @property
+    def probe_world(self) -> Any:
+        return self.guidance.sim_world
+
+    def enable_home(self) -> None:
+        self.robot.enable()
+        r = self.robot.home()
+        assert r.move_id is not None
+        self.robot.wait_motion(r.move_id, timeout_s=20)
+
+    def close(self) -> None:
+        self.stack.close()
+
+    def __enter__(self) -> StackRig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
