@@ -12,7 +12,7 @@ import time
 from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -33,6 +33,14 @@ robot_app = typer.Typer(help="Command the robot service.", no_args_is_help=True)
 sim_app = typer.Typer(help="Simulators.", no_args_is_help=True)
 app.add_typer(robot_app, name="robot")
 app.add_typer(sim_app, name="sim")
+calibrate_app = typer.Typer(
+    help="Run a calibration on the robot (a guidance job).", no_args_is_help=True
+)
+calib_app = typer.Typer(help="Offline calibrations from recorded data.", no_args_is_help=True)
+calibration_app = typer.Typer(help="Stored calibrations.", no_args_is_help=True)
+app.add_typer(calibrate_app, name="calibrate")
+app.add_typer(calib_app, name="calib")
+app.add_typer(calibration_app, name="calibration")
 console = Console()
 err_console = Console(stderr=True)
 
@@ -347,6 +355,280 @@ def robot_interlock(
             print_state(c.set_interlock(needle_inserted is OnOff.on).state)
     except TrusbotError as exc:
         _fail(exc)
+
+
+# ------------------------------------------------------------------------- guidance jobs
+def _guidance_call(
+    connect: list[str] | None,
+    system: str,
+    name: str,
+    request: Any,
+    reply_model: Any,
+    timeout_s: float = 10.0,
+) -> Any:
+    from protocol.client import call
+    from protocol.keys import Keys
+
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    with open_session(settings) as session:
+        return call(session, Keys(system).guidance_cmd(name), request, reply_model, timeout_s)
+
+
+def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
+    """Show a job's progress (polling ``jobs``) until it ends; Ctrl-C cancels it."""
+    from protocol.client import call
+    from protocol.keys import Keys
+    from protocol.messages import JobReply, JobRequest, JobsReply, JobState
+
+    keys = Keys(system)
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    with open_session(settings) as session:
+        try:
+            while True:
+                st = call(
+                    session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply, 5.0
+                ).jobs[0]
+                p = st.progress
+                console.print(
+                    f"\r{job_id}: {p.fraction * 100:5.1f} %  {p.stage}: {p.message}" + " " * 10,
+                    end="",
+                )
+                if p.state is not JobState.RUNNING:
+                    console.print()
+                    return st
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            console.print("\ncancelling (the robot stops)")
+            call(session, keys.guidance_cmd("cancel"), JobRequest(job_id=job_id), JobReply, 5.0)
+            raise typer.Exit(130) from None
+
+
+def _print_job_end(st: Any) -> None:
+    p = st.progress
+    if st.error is not None:
+        err_console.print(
+            f"[red]{p.job_id} {p.state.value}[/red] {st.error.code.value}: {st.error.message}"
+        )
+        raise typer.Exit(1)
+    if p.state.value != "done":
+        err_console.print(f"[red]{p.job_id} {p.state.value}[/red]")
+        raise typer.Exit(1)
+
+
+def print_probe_calibration(cal: dict[str, Any], cal_id: str | None = None) -> None:
+    import numpy as np
+
+    T = np.asarray(cal["T_P_I"])
+    table = Table(title=f"probe calibration {cal_id or ''}".strip())
+    table.add_column("parameter")
+    table.add_column("value")
+    table.add_column("σ")
+    std = cal.get("std_devs", {})
+    rot = np.degrees(_rotvec(T[:3, :3]))
+    for i, axis in enumerate("xyz"):
+        table.add_row(
+            f"T_P_I rotation vector {axis}",
+            f"{rot[i]:.3f}°",
+            f"{std.get(f'rot_{axis}_I_deg', float('nan')):.3f}°",
+        )
+    for i, axis in enumerate("xyz"):
+        table.add_row(
+            f"T_P_I offset {axis}",
+            f"{T[i, 3]:.3f} mm",
+            f"{std.get(f'x_P_{axis}', float('nan')):.3f} mm",
+        )
+    iso = cal["isocenter_px"]
+    table.add_row(
+        "isocenter O",
+        f"({iso[0]:.2f}, {iso[1]:.2f}) px",
+        f"({std.get('O_u', float('nan')):.2f}, {std.get('O_v', float('nan')):.2f}) px",
+    )
+    for depth, (sx, sy) in cal["scales_mm_per_px"].items():
+        table.add_row(f"scales at {depth} mm", f"sx {sx:.5f}, sy {sy:.5f} mm/px", "")
+    table.add_row("residual RMS", f"{cal['residual_rms_mm']:.4f} mm", "")
+    obs = cal.get("observability", {})
+    table.add_row(
+        "observable",
+        "yes" if obs.get("observable") else "NO",
+        f"condition {obs.get('condition', float('nan')):.3g}",
+    )
+    console.print(table)
+    per = cal.get("per_observation_rms_mm", [])
+    if per:
+        console.print("per-pose residual RMS (mm): " + " ".join(f"{x:.3f}" for x in per))
+    if cal.get("outliers"):
+        console.print(f"outliers rejected: {cal['outliers']}")
+
+
+def _rotvec(R: Any) -> Any:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+@calibrate_app.command("probe")
+def calibrate_probe_cmd(
+    poses: Annotated[int, typer.Option("--poses", help="Number of robot poses.")] = 24,
+    depth: Annotated[float | None, typer.Option(help="Depth setting (mm).")] = None,
+    second_depth: Annotated[
+        float | None,
+        typer.Option(help="Second depth setting for the isocenter (mm); 0: use the CAD isocenter."),
+    ] = 80.0,
+    speed: Annotated[float, typer.Option(help="Fraction of the velocity limits.")] = 1.0,
+    no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Plan poses, move the robot through them, detect the plane, solve and store."""
+    from protocol.messages import CalibrateProbeRequest, JobReply
+
+    req = CalibrateProbeRequest(
+        client="cli",
+        n_poses=poses,
+        depth_mm=depth,
+        second_depth_mm=second_depth or None,
+        speed_scale=speed,
+    )
+    try:
+        r = _guidance_call(connect, system, "calibrate_probe", req, JobReply)
+        job_id = r.job.progress.job_id
+        console.print(f"job {job_id} started")
+        if no_wait:
+            return
+        st = _follow_job(connect, system, job_id)
+    except TrusbotError as exc:
+        _fail(exc)
+        return
+    _print_job_end(st)
+    assert st.result is not None
+    print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
+
+
+@app.command()
+def jobs(
+    job_id: Annotated[str | None, typer.Argument()] = None,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """List the guidance service's jobs (or show one)."""
+    from protocol.messages import JobRequest, JobsReply
+
+    try:
+        r = _guidance_call(
+            connect, system, "jobs", JobRequest(client="cli", job_id=job_id), JobsReply
+        )
+    except TrusbotError as exc:
+        _fail(exc)
+        return
+    for st in r.jobs:
+        p = st.progress
+        console.print(
+            f"{p.job_id}  {p.state.value:9s} {p.fraction * 100:5.1f} %  {p.stage}: "
+            f"{p.message}" + (f"  [red]{st.error.message}[/red]" if st.error else "")
+        )
+
+
+@app.command()
+def cancel(
+    job_id: Annotated[str | None, typer.Argument()] = None,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Cancel the running job (or the one given); the robot stops."""
+    from protocol.messages import JobReply, JobRequest
+
+    try:
+        r = _guidance_call(
+            connect, system, "cancel", JobRequest(client="cli", job_id=job_id), JobReply
+        )
+    except TrusbotError as exc:
+        _fail(exc)
+        return
+    console.print(f"{r.job.progress.job_id}: cancel requested, robot stopped")
+
+
+def _calibration(
+    action: str, kind: str | None, cal_id: str | None, connect: list[str] | None, system: str
+) -> Any:
+    from protocol.messages import CalibrationReply, CalibrationRequest
+
+    req = CalibrationRequest(client="cli", action=action, kind=kind, id=cal_id)  # type: ignore[arg-type]
+    try:
+        return _guidance_call(connect, system, "calibration", req, CalibrationReply)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
+@calibration_app.command("list")
+def calibration_list(
+    kind: Annotated[str | None, typer.Option()] = None,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    r = _calibration("list", kind, None, connect, system)
+    for c in r.calibrations:
+        mark = "*" if c["active"] else " "
+        console.print(f"{mark} {c['kind']:8s} {c['id']}  {c['summary']}")
+
+
+@calibration_app.command("show")
+def calibration_show(
+    kind: Annotated[str, typer.Argument()] = "probe",
+    cal_id: Annotated[str | None, typer.Argument()] = None,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    r = _calibration("show", kind, cal_id, connect, system)
+    doc = r.calibration
+    if kind == "probe":
+        print_probe_calibration(doc["result"], doc["id"])
+    else:
+        console.print_json(data=doc)
+
+
+@calibration_app.command("use")
+def calibration_use(
+    kind: Annotated[str, typer.Argument()],
+    cal_id: Annotated[str, typer.Argument()],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    r = _calibration("use", kind, cal_id, connect, system)
+    console.print(f"active {kind} calibration: {r.active.get(kind)}")
+
+
+@calib_app.command("probe")
+def calib_probe_offline(
+    obs: Annotated[Path, typer.Argument(help="OBS.json (docs/probe-observations.schema.json)")],
+    out: Annotated[Path, typer.Option("--out", help="CAL.json to write (never overwritten).")],
+) -> None:
+    """Offline probe calibration from recorded observations."""
+    from pydantic import ValidationError
+
+    from daemon.guidance.probe_job import ProbeObservations, solve_observations
+    from daemon.guidance.store import atomic_write_json
+
+    if out.exists():
+        err_console.print(f"error: {out} exists; calibrations are never overwritten")
+        raise typer.Exit(2)
+    try:
+        doc = ProbeObservations.model_validate_json(obs.read_bytes())
+    except OSError as exc:
+        err_console.print(f"error: cannot read {obs}: {exc.strerror}")
+        raise typer.Exit(2) from None
+    except ValidationError as exc:
+        for e in exc.errors(include_url=False)[:10]:
+            loc = ".".join(str(x) for x in e["loc"])
+            err_console.print(f"error: {obs}: {loc}: {e['msg']}")
+        raise typer.Exit(2) from None
+    try:
+        cal = solve_observations(doc, obs.parent)
+    except TrusbotError as exc:
+        _fail(exc)
+        return
+    atomic_write_json(out, cal)
+    print_probe_calibration(cal)
+    console.print(f"wrote {out}")
 
 
 # ------------------------------------------------------------------------- simulators

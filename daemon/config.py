@@ -77,11 +77,11 @@ class DriveSettings(Strict):
     fault_reaction_option: Annotated[int, Field(ge=-32768, le=32767)] = 2
     abort_connection_option: Annotated[int, Field(ge=0, le=3)] = 3
     following_error_timeout_ms: Annotated[int, Field(ge=1, le=65535)] = 100
-    heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 50
+    heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 100
     """Each drive's heartbeat producer time (0x1017); loss after 3 periods (safety 4)."""
     master_heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 50
     """The master's heartbeat period, sent by the control loop."""
-    master_timeout_ms: Annotated[int, Field(ge=20, le=65535)] = 200
+    master_timeout_ms: Annotated[int, Field(ge=20, le=65535)] = 500
     """The drives' consumer time for the master's heartbeat (0x1016); > master_heartbeat_ms."""
     enable_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
 
@@ -282,6 +282,41 @@ class GrabberSettings(Strict):
     """The scanner's depth setting (each has its own mm/px, scaling about the isocenter)."""
 
 
+class ProbeCadSettings(Strict):
+    """The nominal (CAD) probe calibration: the starting point X0 of eq. 9 and the planner's
+    model. Image axes are given in the probe frame P; the isocenter in pixels."""
+
+    x_axis_in_P: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """x_I (lateral, along the array) in P: the probe axis for a sagittal array."""
+    y_axis_in_P: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    """y_I (depth, away from the transducer) in P."""
+    offset_mm: tuple[float, float, float] = (10.0, 0.0, 30.0)
+    """Position of the isocenter O in P."""
+    isocenter_px: tuple[float, float] = (360.0, 45.0)
+    nominal_sy_per_depth: Annotated[float, Field(gt=0.0)] = 1.0 / 500.0
+    """Nominal mm/px in v per mm of depth setting (sy = depth · this); sx = sy · pixel_aspect."""
+    pixel_aspect: Annotated[float, Field(gt=0.0)] = 59.0 / 54.0
+
+    @model_validator(mode="after")
+    def _axes(self) -> ProbeCadSettings:
+        x, y = self.x_axis_in_P, self.y_axis_in_P
+        nx = math.sqrt(sum(a * a for a in x))
+        ny = math.sqrt(sum(a * a for a in y))
+        dot = sum(a * b for a, b in zip(x, y, strict=True))
+        if abs(nx - 1) > 1e-6 or abs(ny - 1) > 1e-6 or abs(dot) > 1e-6:
+            raise ValueError(f"x_axis_in_P {x} and y_axis_in_P {y} must be orthonormal")
+        return self
+
+
+class CalibrationWorkspace(Strict):
+    """Joint ranges (deg, deg, deg, mm) the probe calibration may use; within joint limits."""
+
+    ry_deg: tuple[float, float] = (-20.0, 20.0)
+    rx_deg: tuple[float, float] = (-20.0, 20.0)
+    rz_deg: tuple[float, float] = (-30.0, 30.0)
+    d_mm: tuple[float, float] = (0.0, 30.0)
+
+
 class GuidanceSettings(Strict):
     zenoh: ZenohSettings = ZenohSettings(
         listen=["tcp/127.0.0.1:7448"], connect=["tcp/127.0.0.1:7447"]
@@ -291,6 +326,10 @@ class GuidanceSettings(Strict):
     storage_dir: Path = Path("var/guidance")
     sim_scene: Literal["plane", "grid", "gelatin", "stylet"] = "plane"
     """With --sim: the phantom in the simulated tank at start."""
+    probe_cad: ProbeCadSettings = ProbeCadSettings()
+    calibration_workspace: CalibrationWorkspace = CalibrationWorkspace()
+    settle_s: Annotated[float, Field(ge=0.0, le=5.0)] = 0.15
+    """Wait after a move before a frame counts (vibration, the state's publish period)."""
 
 
 class RobotConfig(Strict):

@@ -12,6 +12,7 @@ import logging
 from contextlib import ExitStack
 
 from daemon.config import RobotConfig
+from daemon.kinematics import kinematics_from_config
 from daemon.robot.service import RobotService, run_until_signal
 
 log = logging.getLogger(__name__)
@@ -24,7 +25,7 @@ def prepare_sim_probe(config: RobotConfig) -> object:
     from simulators.probe_world import SimProbeWorld
 
     world = SimProbeWorld(
-        _kinematics(config),
+        kinematics_from_config(config),
         scene=config.guidance.sim_scene,
         seed=config.sim.seed,
         depth_mm=config.guidance.grabber.depth_mm,
@@ -53,19 +54,6 @@ def start_guidance(
     probe.follow(svc.session, svc.keys)
     svc.sim_world = probe
     return svc
-
-
-def _kinematics(config: RobotConfig):  # type: ignore[no-untyped-def]
-    import numpy as np
-    from scipy.spatial.transform import Rotation
-
-    from calib.kinematics import TrusKinematics, TrusKinematicsParams
-
-    k = config.kinematics
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", k.flange_rotation_deg, degrees=True).as_matrix()
-    T[:3, 3] = k.flange_translation_mm
-    return TrusKinematics(TrusKinematicsParams(T_flange=T))
 
 
 def run_services(

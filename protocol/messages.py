@@ -10,7 +10,7 @@ before it reaches the robot, with the offending field named.
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -190,6 +190,72 @@ class FrameInfo(Message):
 class FrameReply(Message):
     info: FrameInfo
     png_base64: str
+
+
+class JobState(StrEnum):
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+class JobProgress(Message):
+    """Published on ``guidance/job/<id>/progress`` and returned by ``jobs``."""
+
+    job_id: str
+    kind: str
+    state: JobState
+    fraction: float
+    stage: str
+    message: str
+    mono_time: float
+    wall_time: float
+
+
+class JobStatus(Message):
+    progress: JobProgress
+    result: dict[str, Any] | None = None
+    error: ErrorReply | None = None
+
+
+class JobReply(Message):
+    job: JobStatus
+
+
+class JobsReply(Message):
+    jobs: list[JobStatus]
+
+
+class JobRequest(Request):
+    """``jobs`` (one job, or all when job_id is None) and ``cancel`` (the running job if None)."""
+
+    job_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+
+
+class CalibrateProbeRequest(Request):
+    n_poses: Annotated[int, Field(ge=8, le=200)] = 24
+    depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = None
+    """Depth setting of the calibration; None: the scanner's current one."""
+    second_depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = 80.0
+    """A second depth setting for the isocenter (eq. 3-4); None: use the CAD isocenter."""
+    n_dual: Annotated[int, Field(ge=0, le=50)] = 4
+    max_incidence_deg: Annotated[float, Field(gt=0.0, lt=60.0, allow_inf_nan=False)] = 20.0
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+
+
+class CalibrationRequest(Request):
+    """``calibration``: list, show or activate stored calibrations."""
+
+    action: Literal["list", "show", "use"] = "list"
+    kind: Literal["probe", "needle", "handeye"] | None = None
+    id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+
+
+class CalibrationReply(Message):
+    calibrations: list[dict[str, Any]] = Field(default_factory=list)
+    calibration: dict[str, Any] | None = None
+    active: dict[str, str] = Field(default_factory=dict)
 
 
 REQUEST_MODELS: dict[str, type[Request]] = {

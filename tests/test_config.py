@@ -36,7 +36,7 @@ def test_embedded_sim_config_is_valid() -> None:
         ("rate_hz = 100", "rate_hz = 5000", "loop.rate_hz"),
         ("upper_deg = 45", "upper_deg = -50", "joints.0"),
         ("node_id = 2", "node_id = 1", "joint node_id values must be unique"),
-        ("master_timeout_ms = 200", "master_timeout_ms = 60", "master_timeout_ms"),
+        ("master_timeout_ms = 500", "master_timeout_ms = 60", "master_timeout_ms"),
         ('listen = ["tcp/127.0.0.1:7447"]', 'listen = ["127.0.0.1:7447"]', "zenoh.listen"),
         ("[loop]", "[loop]\nbogus = 1", "loop.bogus"),
     ],

@@ -150,8 +150,7 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
 
 # 5 ---------------------------------------------------------------------------------------------
 def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> None:
-    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
-    time.sleep(0.3)
+    # Enabled and holding: nothing but the drives' heartbeat consumer can stop them.
     homed.c._stop_evt.set()  # the loop hangs: no SYNC, no setpoints, no master heartbeat
     t0 = time.monotonic()
     for name in JOINTS:
@@ -160,14 +159,30 @@ def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> 
             timeout_s=2.0,
             what=f"{name} quick stop",
         )
-        assert 0x8130 in homed.world.truth(name).emcy_sent
+        assert 0x8130 in homed.world.truth(name).emcy_sent  # heartbeat consumer EMCY
     elapsed = time.monotonic() - t0
-    assert elapsed < homed.config.drive.master_timeout_ms / 1000.0 + 0.2
-    v = [homed.world.truth(n).velocity_counts_per_s for n in JOINTS]
+    timeout = homed.config.drive.master_timeout_ms / 1000.0
+    # the last master heartbeat was at most one master period before the hang
+    assert elapsed < timeout + 0.2
+    assert elapsed > timeout - homed.config.drive.master_heartbeat_ms / 1000.0 - 0.02
+
+
+def test_5_master_silent_during_motion_motors_come_to_rest(homed: Rig) -> None:
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    homed.c._stop_evt.set()
+    # Whichever drive protection fires first (following error as the setpoints stop, or the
+    # heartbeat consumer), every drive leaves operation enabled and every motor stops.
+    for name in JOINTS:
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=2.0,
+            what=f"{name} stopped",
+        )
     wait_for(
         lambda: all(abs(homed.world.truth(n).velocity_counts_per_s) < 1 for n in JOINTS),
         timeout_s=3.0,
-        what=f"motors at rest (were {v})",
+        what="motors at rest",
     )
 
 

@@ -19,13 +19,28 @@ from zenoh import ext as zext
 
 from daemon.config import RobotConfig
 from daemon.guidance.frames import FrameSource, png_bytes
+from daemon.guidance.jobs import Job, JobRunner
+from daemon.guidance.probe_job import ProbeCalibrationJob
+from daemon.guidance.store import CalibrationStore
+from daemon.kinematics import kinematics_from_config
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
 from protocol.client import RobotClient
-from protocol.codec import encoding_of
-from protocol.errors import NotFoundError, TrusbotError
+from protocol.codec import encode, encoding_of
+from protocol.errors import InvalidArgumentError, NotFoundError, TrusbotError
 from protocol.keys import Keys
-from protocol.messages import EmptyRequest, FrameReply, RobotState
+from protocol.messages import (
+    CalibrateProbeRequest,
+    CalibrationReply,
+    CalibrationRequest,
+    EmptyRequest,
+    FrameReply,
+    JobProgress,
+    JobReply,
+    JobRequest,
+    JobsReply,
+    RobotState,
+)
 from protocol.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
@@ -77,6 +92,10 @@ class GuidanceService:
         self.frames = FrameSource(grabber, self.robot_state, pub, g.frame_publish_hz)
         self.frames.start()
         self._stack.callback(self.frames.close)
+        self.store = CalibrationStore(g.storage_dir)
+        self.kinematics = kinematics_from_config(self.config)
+        self.jobs = JobRunner(self._publish_job, self._stop_robot)
+        self._stack.callback(self.jobs.join)
         server = CommandServer(session, self._commands(), on_error=self._rejected)
         self._stack.callback(server.close)
         prefix = self.keys.guidance_cmd("x").rsplit("/", 1)[0]
@@ -113,6 +132,31 @@ class GuidanceService:
         with self._state_lock:
             return self._robot_state, self._robot_state_t
 
+    def _publish_job(self, job: Job) -> None:
+        if self.session is not None:
+            self.session.put(
+                self.keys.job_progress(job.id),
+                encode(job.progress()),
+                encoding=encoding_of(JobProgress),
+            )
+
+    def _stop_robot(self, why: str) -> None:
+        assert self.robot is not None
+        log.warning("stopping the robot: %s", why)
+        self.robot.stop()
+
+    def set_depth(self, depth_mm: float) -> bool:
+        """Change the scanner's depth setting; False where this scanner cannot be driven."""
+        if self.sim_world is not None:
+            self.sim_world.depth_mm = float(depth_mm)
+            return True
+        return float(depth_mm) == self.current_depth()
+
+    def current_depth(self) -> float:
+        if self.sim_world is not None:
+            return float(self.sim_world.depth_mm)
+        return self.config.guidance.grabber.depth_mm
+
     def _rejected(self, key: str, err: TrusbotError) -> None:
         log.warning("rejected %s: %s", key, err)
 
@@ -126,10 +170,55 @@ class GuidanceService:
                 raise NotFoundError("no frame grabbed yet")
             return FrameReply(info=f.info, png_base64=base64.b64encode(png_bytes(f.image)).decode())
 
-        return [Command(k("frame"), EmptyRequest, frame)]
+        def calibrate_probe(r: CalibrateProbeRequest) -> JobReply:
+            assert self.robot is not None and self.frames is not None
+            job = ProbeCalibrationJob(
+                self.config,
+                self.robot,
+                self.frames,
+                self.kinematics,
+                self.set_depth,
+                self.current_depth,
+                lambda result, prov: self.store.save("probe", result, prov),
+            )
+            started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r))
+            return JobReply(job=started.status())
+
+        def jobs(r: JobRequest) -> JobsReply:
+            if r.job_id is not None:
+                return JobsReply(jobs=[self.jobs.get(r.job_id).status()])
+            return JobsReply(jobs=[j.status() for j in self.jobs.list()])
+
+        def cancel(r: JobRequest) -> JobReply:
+            return JobReply(job=self.jobs.cancel(r.job_id).status())
+
+        def calibration(r: CalibrationRequest) -> CalibrationReply:
+            if r.action == "list":
+                return CalibrationReply(
+                    calibrations=self.store.list(r.kind), active=self.store.active_ids()
+                )
+            if r.kind is None:
+                raise InvalidArgumentError(
+                    f"field 'kind' is required for {r.action}", {"field": "kind"}
+                )
+            if r.action == "use":
+                if r.id is None:
+                    raise InvalidArgumentError("field 'id' is required for use", {"field": "id"})
+                self.store.use(r.kind, r.id)
+            return CalibrationReply(
+                calibration=self.store.load(r.kind, r.id), active=self.store.active_ids()
+            )
+
+        return [
+            Command(k("frame"), EmptyRequest, frame),
+            Command(k("calibrate_probe"), CalibrateProbeRequest, calibrate_probe),
+            Command(k("jobs"), JobRequest, jobs),
+            Command(k("cancel"), JobRequest, cancel),
+            Command(k("calibration"), CalibrationRequest, calibration),
+        ]
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
 
 
-__all__ = ["GuidanceService", "encoding_of"]
+__all__ = ["GuidanceService"]

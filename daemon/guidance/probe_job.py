@@ -1,0 +1,390 @@
+"""The ``calibrate_probe`` job: plan robot poses, move through them, grab a frame at each (two
+depth settings where the isocenter needs them), detect the plane's line, solve (paper II-C..E
+then the joint refinement of ``calib.probe``) and store the result as the active calibration.
+
+Also the offline path: an observation file (OBS.json, :class:`ProbeObservations`) solved the
+same way (``trusbot calib probe OBS.json --out CAL.json``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from calib.kinematics import JointLimits, TrusKinematics
+from calib.lines import detect_line
+from calib.probe import (
+    LineObservation,
+    ProbeCalibrationError,
+    Scales,
+    UnobservableError,
+    calibrate_probe,
+    plan_poses,
+    scales_from_scale_bars,
+)
+from calib.scale import detect_scale
+from daemon.config import ProbeCadSettings, RobotConfig
+from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.jobs import JobContext
+from protocol.client import RobotClient
+from protocol.errors import (
+    FaultError,
+    InvalidArgumentError,
+    OutOfLimitsError,
+    WrongStateError,
+)
+from protocol.messages import CalibrateProbeRequest, RobotMode
+
+log = logging.getLogger(__name__)
+
+
+def cad_T_P_I(cad: ProbeCadSettings) -> np.ndarray:
+    x = np.asarray(cad.x_axis_in_P, dtype=np.float64)
+    y = np.asarray(cad.y_axis_in_P, dtype=np.float64)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2] = x, y, np.cross(x, y)
+    T[:3, 3] = cad.offset_mm
+    return T
+
+
+def nominal_scales(cad: ProbeCadSettings, depth_mm: float) -> Scales:
+    sy = depth_mm * cad.nominal_sy_per_depth
+    return Scales(sy * cad.pixel_aspect, sy)
+
+
+# ------------------------------------------------------------------------ offline format
+FloatList = list[Annotated[float, Field(allow_inf_nan=False)]]
+
+
+class LineRecord(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    point_px: Annotated[FloatList, Field(min_length=2, max_length=2)]
+    direction_px: Annotated[FloatList, Field(min_length=2, max_length=2)]
+
+
+class ObservationRecord(BaseModel):
+    """One frame of OBS.json: the robot pose (joints OR T_R_P), the detected line (or an image
+    file to detect it in), and the depth setting."""
+
+    model_config = ConfigDict(extra="forbid")
+    joints: Annotated[FloatList, Field(min_length=4, max_length=4)] | None = None
+    """(ry, rx, rz, d) in rad, rad, rad, mm."""
+    T_R_P: (
+        Annotated[
+            list[Annotated[FloatList, Field(min_length=4, max_length=4)]],
+            Field(min_length=4, max_length=4),
+        ]
+        | None
+    ) = None
+    line: LineRecord | None = None
+    image: str | None = None
+    """Path of an 8-bit image (relative to OBS.json) in which to detect the line."""
+    depth_mm: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+    @model_validator(mode="after")
+    def _one_each(self) -> ObservationRecord:
+        if (self.joints is None) == (self.T_R_P is None):
+            raise ValueError("give exactly one of joints or T_R_P")
+        if (self.line is None) == (self.image is None):
+            raise ValueError("give exactly one of line or image")
+        return self
+
+
+class ProbeObservations(BaseModel):
+    """OBS.json: the input of an offline probe calibration (schema in docs/)."""
+
+    model_config = ConfigDict(extra="forbid")
+    format: Literal["trusbot.probe-observations.v1"] = "trusbot.probe-observations.v1"
+    observations: Annotated[list[ObservationRecord], Field(min_length=6)]
+    scales_mm_per_px: dict[str, Annotated[FloatList, Field(min_length=2, max_length=2)]] | None = (
+        None
+    )
+    """Known scales per depth setting ("60": [sx, sy]); else read from the scale bars of the
+    images, else the CAD's nominal scales."""
+    isocenter_px: Annotated[FloatList, Field(min_length=2, max_length=2)] | None = None
+    """Known isocenter; else solved from two depth settings (eq. 3-4), else CAD."""
+    cad: ProbeCadSettings = ProbeCadSettings()
+    flange_T: (
+        Annotated[
+            list[Annotated[FloatList, Field(min_length=4, max_length=4)]],
+            Field(min_length=4, max_length=4),
+        ]
+        | None
+    ) = None
+    """T_flange of the kinematics used to turn joints into T_R_P (identity if absent)."""
+
+
+# ------------------------------------------------------------------------ the online job
+class ProbeCalibrationJob:
+    def __init__(
+        self,
+        config: RobotConfig,
+        robot: RobotClient,
+        frames: FrameSource,
+        kinematics: TrusKinematics,
+        set_depth: Callable[[float], bool],
+        current_depth: Callable[[], float],
+        save: Callable[[dict[str, Any], dict[str, Any]], str],
+    ) -> None:
+        self.config = config
+        self.robot = robot
+        self.frames = frames
+        self.kin = kinematics
+        self.set_depth = set_depth
+        self.current_depth = current_depth
+        self.save = save
+
+    def _limits(self) -> JointLimits:
+        ws = self.config.guidance.calibration_workspace
+        lo = [
+            math.radians(ws.ry_deg[0]),
+            math.radians(ws.rx_deg[0]),
+            math.radians(ws.rz_deg[0]),
+            ws.d_mm[0],
+        ]
+        hi = [
+            math.radians(ws.ry_deg[1]),
+            math.radians(ws.rx_deg[1]),
+            math.radians(ws.rz_deg[1]),
+            ws.d_mm[1],
+        ]
+        for i, j in enumerate(self.config.joints):
+            if lo[i] < j.lower or hi[i] > j.upper:
+                raise OutOfLimitsError(
+                    f"calibration workspace of joint {j.name} exceeds its limits",
+                    {"field": "guidance.calibration_workspace", "joint": j.name},
+                )
+        return JointLimits(lower=tuple(lo), upper=tuple(hi))  # type: ignore[arg-type]
+
+    def _frame(self, ctx: JobContext, after: float) -> PairedFrame:
+        """A frame acquired after ``after`` with the robot at rest and its pose known."""
+        deadline = time.monotonic() + 3.0
+        t = after
+        while True:
+            ctx.check_cancel()
+            f = self.frames.wait_after(t, timeout_s=2.0)
+            if (
+                f.info.T_R_P is not None
+                and f.info.robot_moving is False
+                and (f.info.robot_age_s is None or f.info.robot_age_s < 0.5)
+            ):
+                return f
+            if time.monotonic() > deadline:
+                raise WrongStateError("no frame with the robot at rest and its pose known")
+            t = f.frame.timestamp_s
+
+    def _move(self, ctx: JobContext, q: Sequence[float], speed: float) -> float:
+        r = self.robot.move_joints(list(q), speed_scale=speed, watchdog_s=5.0)
+        assert r.move_id is not None
+
+        def check(_st: object) -> None:
+            ctx.check_cancel()
+
+        st = self.robot.wait_motion(r.move_id, timeout_s=60.0, on_progress=check)
+        if (st.last_motion or {}).get("result") != "done":
+            raise FaultError(f"move {r.move_id} ended {st.last_motion}")
+        time.sleep(self.config.guidance.settle_s)
+        return time.monotonic()
+
+    def _scales(self, ctx: JobContext, depth: float) -> Scales:
+        f = self._frame(ctx, time.monotonic())
+        det = detect_scale(f.image)
+        if det is None:
+            log.warning("no scale bars at depth %s mm: nominal CAD scales", depth)
+            return nominal_scales(self.config.guidance.probe_cad, depth)
+        return scales_from_scale_bars(det)
+
+    def _prior_plane(
+        self, ctx: JobContext, T_cad: np.ndarray, scales: Scales, O_px: tuple[float, float]
+    ) -> tuple[np.ndarray, float]:
+        """The plane near the current pose from one frame and the CAD calibration: through
+        the detected line, normal along the beam (the operator set the rig facing the probe)."""
+        f = self._frame(ctx, time.monotonic())
+        det = detect_line(f.image)
+        if det is None:
+            raise WrongStateError(
+                "no plane line in view at the start pose: place the plane rig under the probe"
+            )
+        T_R_P = np.asarray(f.info.T_R_P)
+        u, v = det.point_px
+        p_I = np.array(
+            [(u - O_px[0]) * scales.sx_mm_per_px, (v - O_px[1]) * scales.sy_mm_per_px, 0.0, 1.0]
+        )
+        T_R_I = T_R_P @ T_cad
+        p_R = (T_R_I @ p_I)[:3]
+        n = -T_R_I[:3, 1]  # against the beam: the plane faces the probe
+        return n, float(n @ p_R)
+
+    def run(self, ctx: JobContext, req: CalibrateProbeRequest) -> dict[str, Any]:
+        st = self.robot.state()
+        if st.mode is not RobotMode.ENABLED or not st.homed:
+            raise WrongStateError(
+                f"calibrate_probe needs the robot enabled and homed (it is {st.mode.value}"
+                f"{'' if st.homed else ', not homed'})"
+            )
+        q_start = [j.position for j in st.joints]
+        cad = self.config.guidance.probe_cad
+        T_cad = cad_T_P_I(cad)
+        depth = req.depth_mm or self.current_depth()
+        second = req.second_depth_mm
+        if second is not None and second == depth:
+            raise InvalidArgumentError(
+                "second_depth_mm must differ from depth_mm", {"field": "second_depth_mm"}
+            )
+        ctx.progress(0.01, "scales", f"reading the scale bars at {depth:g} mm")
+        self.set_depth(depth)
+        scales = {float(depth): self._scales(ctx, depth)}
+        if second is not None:
+            if self.set_depth(second):
+                scales[float(second)] = self._scales(ctx, second)
+                self.set_depth(depth)
+            else:
+                log.warning("the scanner's depth cannot be changed here: CAD isocenter")
+                second = None
+        n_R, d = self._prior_plane(ctx, T_cad, scales[float(depth)], cad.isocenter_px)
+        ctx.progress(0.03, "plan", "planning poses")
+        try:
+            plan = plan_poses(
+                self.kin,
+                self._limits(),
+                T_cad,
+                cad.isocenter_px,
+                scales,
+                n_R,
+                d,
+                n_poses=req.n_poses,
+                depth_mm=depth,
+                second_depth_mm=second,
+                n_dual=req.n_dual if second is not None else 0,
+                max_incidence_rad=math.radians(req.max_incidence_deg),
+                seed=req.seed,
+            )
+        except UnobservableError as exc:
+            raise InvalidArgumentError(
+                f"no observable pose plan: {exc}", {"parameters": list(exc.parameters)}
+            ) from None
+        except ProbeCalibrationError as exc:
+            raise InvalidArgumentError(f"pose planning failed: {exc}") from None
+        obs: list[LineObservation] = []
+        missed: list[int] = []
+        n = len(plan.q)
+        for i, (q, depths) in enumerate(zip(plan.q, plan.depths_mm, strict=True)):
+            ctx.progress(0.05 + 0.85 * i / n, "acquire", f"pose {i + 1}/{n}")
+            t_rest = self._move(ctx, [float(x) for x in q], req.speed_scale)
+            for D in depths:
+                if depth != D:
+                    self.set_depth(D)
+                    t_rest = time.monotonic()
+                f = self._frame(ctx, t_rest)
+                det = detect_line(f.image)
+                if det is None:
+                    missed.append(i)
+                else:
+                    obs.append(LineObservation.from_detection(np.asarray(f.info.T_R_P), det, D))
+                if depth != D:
+                    self.set_depth(depth)
+                    t_rest = time.monotonic()
+        ctx.progress(0.92, "solve", f"{len(obs)} lines from {n} poses ({len(missed)} missed)")
+        try:
+            cal = calibrate_probe(
+                obs, scales, T_cad[:3, :3], None if second is not None else cad.isocenter_px
+            )
+        except UnobservableError as exc:
+            raise InvalidArgumentError(
+                f"the acquired poses leave {', '.join(exc.parameters)} unobservable",
+                {"parameters": list(exc.parameters)},
+            ) from None
+        except ProbeCalibrationError as exc:
+            raise InvalidArgumentError(f"calibration failed: {exc}") from None
+        ctx.progress(0.97, "return", "moving back to the start pose")
+        self._move(ctx, q_start, req.speed_scale)
+        result = cal.to_dict()
+        provenance = {
+            "source": "calibrate_probe job",
+            "job_id": ctx.job.id,
+            "n_poses": n,
+            "n_lines": len(obs),
+            "missed_poses": missed,
+            "depths_mm": sorted(scales),
+            "request": req.model_dump(),
+            "system": self.config.system.name,
+            "grabber": self.config.guidance.grabber.backend,
+            "plan_condition": plan.predicted_condition,
+        }
+        cal_id = self.save(result, provenance)
+        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance}
+
+
+def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str, Any]:
+    """Offline probe calibration of an OBS.json document; returns the CAL.json content."""
+    from pathlib import Path
+
+    import cv2
+
+    from calib.kinematics import TrusKinematicsParams
+
+    base = Path(base_dir) if base_dir is not None else Path(".")
+    T_flange = np.eye(4) if doc.flange_T is None else np.asarray(doc.flange_T, dtype=np.float64)
+    kin = TrusKinematics(TrusKinematicsParams(T_flange=T_flange))
+    obs: list[LineObservation] = []
+    scales: dict[float, Scales] = {}
+    if doc.scales_mm_per_px:
+        for k, (sx, sy) in doc.scales_mm_per_px.items():
+            scales[float(k)] = Scales(sx, sy)
+    skipped: list[int] = []
+    for i, rec in enumerate(doc.observations):
+        T = kin.fk(np.asarray(rec.joints)) if rec.joints is not None else np.asarray(rec.T_R_P)
+        if rec.line is not None:
+            (pu, pv), (du, dv) = rec.line.point_px, rec.line.direction_px
+            obs.append(LineObservation(T, (pu, pv), (du, dv), rec.depth_mm))
+            continue
+        path = base / str(rec.image)
+        loaded = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if loaded is None:
+            raise InvalidArgumentError(
+                f"observations.{i}.image: cannot read {path}", {"field": f"observations.{i}.image"}
+            )
+        image = np.asarray(loaded, dtype=np.uint8)
+        if rec.depth_mm not in scales:
+            sd = detect_scale(image)
+            if sd is not None:
+                scales[rec.depth_mm] = scales_from_scale_bars(sd)
+        det = detect_line(image)
+        if det is None:
+            skipped.append(i)
+            continue
+        obs.append(LineObservation.from_detection(T, det, rec.depth_mm))
+    for o in obs:
+        if o.depth_mm not in scales:
+            scales[o.depth_mm] = nominal_scales(doc.cad, o.depth_mm)
+    two_depths = len({o.depth_mm for o in obs}) > 1
+    O_px = (
+        doc.isocenter_px
+        if doc.isocenter_px is not None
+        else (None if two_depths else list(doc.cad.isocenter_px))
+    )
+    try:
+        cal = calibrate_probe(obs, scales, cad_T_P_I(doc.cad)[:3, :3], O_px)
+    except UnobservableError as exc:
+        raise InvalidArgumentError(
+            f"the observations leave {', '.join(exc.parameters)} unobservable",
+            {"parameters": list(exc.parameters)},
+        ) from None
+    except ProbeCalibrationError as exc:
+        raise InvalidArgumentError(f"calibration failed: {exc}") from None
+    return {
+        "format": "trusbot.probe-calibration.v1",
+        **cal.to_dict(),
+        "provenance": {
+            "source": "offline",
+            "n_observations": len(doc.observations),
+            "n_lines": len(obs),
+            "skipped": skipped,
+        },
+    }

@@ -1,0 +1,247 @@
+"""``calibrate_probe`` end to end on the simulated world (robot moves, frames, lines, solve,
+store), cancel, the calibration store, and the offline OBS.json → CAL.json path."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.kinematics import JointLimits, TrusKinematics
+from calib.probe import Scales, plan_poses, predict_line_px
+from calib.transforms import pose_difference
+from daemon.guidance.probe_job import ProbeObservations, cad_T_P_I, solve_observations
+from daemon.guidance.store import CalibrationStore
+from protocol.client import call
+from protocol.errors import InvalidArgumentError, NotFoundError
+from protocol.keys import Keys
+from protocol.messages import (
+    CalibrateProbeRequest,
+    CalibrationReply,
+    CalibrationRequest,
+    JobReply,
+    JobRequest,
+    JobsReply,
+    JobState,
+    JobStatus,
+    RobotMode,
+)
+from simulators.ultrasound import ProbeModel
+from tests.robot_rig import wait_for
+from tests.stack_rig import StackRig
+
+K = Keys("sim")
+
+
+@pytest.fixture
+def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
+    with StackRig(channel, tmp_path) as r:
+        r.enable_home()
+        yield r
+
+
+def _job(rig: StackRig, job_id: str) -> JobStatus:
+    return call(
+        rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply, 5.0
+    ).jobs[0]
+
+
+def _wait_job(rig: StackRig, job_id: str, timeout_s: float = 120.0) -> JobStatus:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = _job(rig, job_id)
+        if st.progress.state is not JobState.RUNNING:
+            return st
+        assert time.monotonic() < deadline, f"job {job_id} still {st.progress.stage}"
+        time.sleep(0.3)
+
+
+@pytest.mark.slow
+def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
+    r = call(
+        rig.session,
+        K.guidance_cmd("calibrate_probe"),
+        CalibrateProbeRequest(n_poses=14),
+        JobReply,
+        5.0,
+    )
+    st = _wait_job(rig, r.job.progress.job_id)
+    assert st.progress.state is JobState.DONE, st.error
+    assert st.result is not None
+    cal = st.result["calibration"]
+    truth: ProbeModel = rig.probe_world.probe
+    dt, dr = pose_difference(np.asarray(cal["T_P_I"]), truth.T_P_I)
+    # calib.probe's refined σ on simulated frames is ~0.03-0.07° and ~0.05-0.12 mm per axis
+    # (bench/calib_probe.py); 4σ-ish bounds:
+    assert math.degrees(dr) < 0.3
+    assert dt < 0.5
+    assert np.allclose(cal["isocenter_px"], truth.isocenter_px, atol=2.0)
+    assert cal["observability"]["observable"] is True
+    assert cal["residual_rms_mm"] < 0.1
+    # stored, active, listed
+    reply = call(
+        rig.session, K.guidance_cmd("calibration"), CalibrationRequest(), CalibrationReply, 5.0
+    )
+    assert reply.active["probe"] == st.result["calibration_id"]
+    assert [c["id"] for c in reply.calibrations] == [st.result["calibration_id"]]
+    # the robot went back where it started and is still enabled
+    state = rig.robot.state()
+    assert state.mode is RobotMode.ENABLED
+    assert all(abs(j.position) < 1e-3 for j in state.joints)
+
+
+def test_cancel_stops_the_job_and_the_robot(rig: StackRig) -> None:
+    r = call(
+        rig.session,
+        K.guidance_cmd("calibrate_probe"),
+        CalibrateProbeRequest(n_poses=14),
+        JobReply,
+        5.0,
+    )
+    job_id = r.job.progress.job_id
+    wait_for(
+        lambda: _job(rig, job_id).progress.stage == "acquire", timeout_s=20.0, what="acquisition"
+    )
+    time.sleep(0.3)
+    call(rig.session, K.guidance_cmd("cancel"), JobRequest(job_id=job_id), JobReply, 5.0)
+    assert rig.robot.state().mode is RobotMode.STOPPED  # stopped before the reply
+    st = _wait_job(rig, job_id, 10.0)
+    assert st.progress.state is JobState.CANCELLED
+    reply = call(
+        rig.session, K.guidance_cmd("calibration"), CalibrationRequest(), CalibrationReply, 5.0
+    )
+    assert reply.calibrations == []  # nothing half-done was stored
+
+
+def test_calibrate_needs_an_enabled_homed_robot(channel: str, tmp_path: Path) -> None:
+    with StackRig(channel, tmp_path) as rig:
+        r = call(
+            rig.session, K.guidance_cmd("calibrate_probe"), CalibrateProbeRequest(), JobReply, 5.0
+        )
+        st = _wait_job(rig, r.job.progress.job_id, 10.0)
+        assert st.progress.state is JobState.FAILED
+        assert st.error is not None and "homed" in st.error.message
+
+
+def test_store_never_overwrites_and_use_switches(tmp_path: Path) -> None:
+    store = CalibrationStore(tmp_path)
+    a = store.save("probe", {"residual_rms_mm": 0.1}, {"source": "test"})
+    b = store.save("probe", {"residual_rms_mm": 0.2}, {"source": "test"})
+    assert a != b and store.active_ids() == {"probe": b}
+    store.use("probe", a)
+    assert store.load("probe")["id"] == a
+    with pytest.raises(NotFoundError):
+        store.use("probe", "nope")
+    with pytest.raises(InvalidArgumentError):
+        store.load("probe", "../../etc")
+    assert len(list((tmp_path / "calibrations" / "probe").glob("*.json"))) == 2
+    assert not list((tmp_path / "calibrations").rglob("*.tmp"))
+
+
+def _synthetic_obs(truth: ProbeModel) -> tuple[dict[str, object], dict[float, Scales]]:
+    scales = {D: Scales(s.sx_mm_per_px, s.sy_mm_per_px) for D, s in truth.depths.items()}
+    n_R = np.array([-1.0, 0.0, 0.0])  # plane below the probe along -x_R, 45 mm from the RCM
+    d = -45.0
+    kin = TrusKinematics()
+    limits = JointLimits.from_deg_mm((-20, 20), (-20, 20), (-30, 30), (0, 30))
+    cad = ProbeObservations(observations=[]).cad if False else None
+    del cad
+    from daemon.config import ProbeCadSettings
+
+    T_cad = cad_T_P_I(ProbeCadSettings())
+    plan = plan_poses(kin, limits, T_cad, (360.0, 45.0), scales, n_R, d, n_poses=16, seed=3)
+    records = []
+    for T, depths in zip(plan.T_R_P, plan.depths_mm, strict=True):
+        for D in depths:
+            line = predict_line_px(T, truth.T_P_I, truth.isocenter_px, scales[D], n_R, d)
+            assert line is not None
+            p, ell = line
+            records.append(
+                {
+                    "T_R_P": np.asarray(T).tolist(),
+                    "depth_mm": D,
+                    "line": {
+                        "point_px": list(map(float, p)),
+                        "direction_px": list(map(float, ell)),
+                    },
+                }
+            )
+    doc = {
+        "observations": records,
+        "scales_mm_per_px": {f"{D:g}": [s.sx_mm_per_px, s.sy_mm_per_px] for D, s in scales.items()},
+    }
+    return doc, scales
+
+
+def test_offline_exact_observations_recover_truth(tmp_path: Path) -> None:
+    truth = ProbeModel()
+    doc, _ = _synthetic_obs(truth)
+    cal = solve_observations(ProbeObservations.model_validate(doc))
+    dt, dr = pose_difference(np.asarray(cal["T_P_I"]), truth.T_P_I)
+    assert dt < 1e-5 and dr < 1e-7
+    assert np.allclose(cal["isocenter_px"], truth.isocenter_px, atol=1e-5)
+    json.dumps(cal)  # CAL.json is plain JSON
+
+
+def test_offline_cli_writes_cal_and_refuses_overwrite(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    doc, _ = _synthetic_obs(ProbeModel())
+    obs = tmp_path / "OBS.json"
+    obs.write_text(json.dumps(doc))
+    out = tmp_path / "CAL.json"
+    runner = CliRunner()
+    res = runner.invoke(app, ["calib", "probe", str(obs), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "T_P_I" in json.loads(out.read_text())
+    res = runner.invoke(app, ["calib", "probe", str(obs), "--out", str(out)])
+    assert res.exit_code == 2 and "never overwritten" in res.output
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda d: d["observations"][0].pop("depth_mm"), "observations.0.depth_mm"),
+        (lambda d: d["observations"][1]["line"].update(point_px=[1.0]), "observations.1.line"),
+        (lambda d: d["observations"][2].update(joints=[0, 0, 0, 0]), "observations.2"),
+        (lambda d: d.update(bogus=1), "bogus"),
+    ],
+)
+def test_offline_bad_file_names_the_field(tmp_path: Path, mutate, field: str) -> None:  # type: ignore[no-untyped-def]
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    doc, _ = _synthetic_obs(ProbeModel())
+    mutate(doc)
+    obs = tmp_path / "OBS.json"
+    obs.write_text(json.dumps(doc))
+    res = CliRunner().invoke(app, ["calib", "probe", str(obs), "--out", str(tmp_path / "c.json")])
+    assert res.exit_code == 2
+    assert field in res.output
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_offline_degenerate_pose_set_names_the_parameter() -> None:
+    truth = ProbeModel()
+    doc, _ = _synthetic_obs(truth)
+    obs = doc["observations"]
+    assert isinstance(obs, list)
+    doc["observations"] = [obs[0]] * 8  # one pose repeated: nothing is observable
+    with pytest.raises(InvalidArgumentError, match=r"unobservable|calibration failed"):
+        solve_observations(ProbeObservations.model_validate(doc))
+
+
+def test_schema_in_docs_is_current() -> None:
+    from docs.export_schemas import SCHEMAS, render
+
+    root = Path(__file__).resolve().parents[1] / "docs"
+    for name, model in SCHEMAS.items():
+        assert (root / name).read_text() == render(model), f"run docs/export_schemas.py ({name})"
