@@ -1,8 +1,8 @@
 """The scripted demo of ``trusbot up --sim --demo``: what a newcomer sees first.
 
 It drives the services through the public client only, exactly as a workstation would:
-enable, home, a few joint moves with progress, the needle interlock refusing motion, stop and
-clear. (The guidance issues extend it with calibrate → scan → target.)
+enable, home, a few joint moves with progress, the needle interlock refusing motion, the
+probe calibration job (checked against the simulator's ground truth), then stop and clear.
 """
 
 from __future__ import annotations
@@ -31,10 +31,38 @@ def _q(p: tuple[float, float, float, float]) -> list[float]:
     return [math.radians(p[0]), math.radians(p[1]), math.radians(p[2]), p[3]]
 
 
+def _calibrate_probe(session: object, config: RobotConfig) -> bool:
+    from client.cli import print_probe_calibration
+    from protocol.client import call
+    from protocol.keys import Keys
+    from protocol.messages import CalibrateProbeRequest, JobReply, JobRequest, JobsReply, JobState
+
+    keys = Keys(config.system.name)
+    r = call(session, keys.guidance_cmd("calibrate_probe"),  # type: ignore[arg-type]
+             CalibrateProbeRequest(client="demo", n_poses=16), JobReply, 10.0)
+    job_id = r.job.progress.job_id
+    while True:
+        st = call(session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id),  # type: ignore[arg-type]
+                  JobsReply, 5.0).jobs[0]
+        p = st.progress
+        console.print(f"\r{p.fraction * 100:5.1f} %  {p.stage}: {p.message}" + " " * 20, end="")
+        if p.state is not JobState.RUNNING:
+            console.print()
+            break
+        time.sleep(0.5)
+    if st.progress.state is not JobState.DONE or st.result is None:
+        console.print(f"[red]calibration {st.progress.state.value}: {st.error}[/red]")
+        return False
+    print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
+    return True
+
+
 def run_demo(config: RobotConfig) -> int:
     from client.cli import print_state
 
-    settings = ZenohSettings(mode="peer", connect=list(config.zenoh.listen))
+    settings = ZenohSettings(
+        mode="peer", connect=list(config.zenoh.listen) + list(config.guidance.zenoh.listen)
+    )
     with open_session(settings) as session:
         c = RobotClient(session, system=config.system.name, client_id="demo")
         try:
@@ -64,6 +92,9 @@ def run_demo(config: RobotConfig) -> int:
                 console.print(
                     f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)"
                 )
+            console.rule("probe calibration (plane rig in the water tank)")
+            if not _calibrate_probe(session, config):
+                return 1
             console.rule("needle-inserted interlock")
             c.set_interlock(True)
             try:

@@ -76,7 +76,7 @@ class DriveSettings(Strict):
     quick_stop_option: Annotated[int, Field(ge=-32768, le=32767)] = 2
     fault_reaction_option: Annotated[int, Field(ge=-32768, le=32767)] = 2
     abort_connection_option: Annotated[int, Field(ge=0, le=3)] = 3
-    following_error_timeout_ms: Annotated[int, Field(ge=1, le=65535)] = 100
+    following_error_timeout_ms: Annotated[int, Field(ge=1, le=65535)] = 200
     heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 100
     """Each drive's heartbeat producer time (0x1017); loss after 3 periods (safety 4)."""
     master_heartbeat_ms: Annotated[int, Field(ge=10, le=5000)] = 50

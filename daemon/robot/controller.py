@@ -30,16 +30,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from calib.kinematics import (
     JointLimitError,
     JointLimits,
-    TrusKinematics,
-    TrusKinematicsParams,
     UnreachablePoseError,
 )
 from daemon.config import RobotConfig
+from daemon.kinematics import kinematics_from_config
 from daemon.robot.events import EventSink
 from daemon.robot.trajectory import JointTrajectory
 from drivers.axis import Axis
@@ -71,6 +69,8 @@ log = logging.getLogger(__name__)
 EDS_PATH = Path(__file__).resolve().parents[2] / "simulators" / "cia402" / "trusbot_drive.eds"
 SYNC_COB_ID = 0x080
 HEARTBEAT_LOSS_PERIODS = 3
+DRIVE_V_MARGIN = 1.25  # drive-side 0x607F over the joint velocity limit
+DRIVE_A_MARGIN = 2.0  # drive-side 0x6083 over the joint acceleration limit
 STEP_TOLERANCE = 1.05  # a step may exceed v_max·dt by 5 % (float rounding of counts) before FAULT
 
 
@@ -155,13 +155,7 @@ class RobotController:
                     drive=drive,
                 )
             )
-        k = config.kinematics
-        T_flange = np.eye(4)
-        T_flange[:3, :3] = Rotation.from_euler(
-            "xyz", k.flange_rotation_deg, degrees=True
-        ).as_matrix()
-        T_flange[:3, 3] = k.flange_translation_mm
-        self.kinematics = TrusKinematics(TrusKinematicsParams(T_flange=T_flange))
+        self.kinematics = kinematics_from_config(config)
         self._setpoint = np.zeros(len(self.axes))
         self._loop_thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
 
@@ -212,7 +206,11 @@ class RobotController:
         return DriveLimits(
             software_limit_min=ax.to_counts(ax.lower - margin),
             software_limit_max=ax.to_counts(ax.upper + margin),
-            max_profile_velocity=max(1, round(ax.max_velocity * ax.counts_per_unit * 1.1)),
+            # drive-side backstops above the trajectory limits the master shapes motion with:
+            # room for the CSP follower to catch up after a late SYNC
+            max_profile_velocity=max(
+                1, round(ax.max_velocity * ax.counts_per_unit * DRIVE_V_MARGIN)
+            ),
             following_error_window=max(
                 1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)
             ),
@@ -229,7 +227,9 @@ class RobotController:
         j = self._joint_cfg(ax.name)
         return DriveSetup(
             limits=self.expected_limits(ax),
-            profile_acceleration=max(1, round(ax.max_accel * ax.counts_per_unit * 1.1)),
+            profile_acceleration=max(
+                1, round(ax.max_accel * ax.counts_per_unit * DRIVE_A_MARGIN)
+            ),
             homing_method=j.homing_method,
             home_offset=ax.to_counts(j.home_position * j.to_internal),
             homing_speed=max(1, round(0.25 * ax.max_velocity * ax.counts_per_unit)),

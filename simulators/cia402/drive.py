@@ -93,7 +93,8 @@ ABORT_DEVICE_STATE: Final = 0x08000022
 PDO_INVALID: Final = 1 << 31
 _U32_OFF: Final = 0xFFFFFFFF  # 0x6065 / 0x6067 value that switches the window off
 _KP_PER_S: Final = 250.0  # servo stiffness near the reference (time constant 4 ms)
-_MAX_DT_S: Final = 0.05  # a late tick integrates at most this much time
+_MAX_DT_S: Final = 0.2  # a late tick integrates at most this much time (the motor keeps moving
+# while the simulating process is descheduled; follow_step stays stable through kp = 0.5/dt)
 _SETTLE_S: Final = 0.1  # a stop ramp waits at most this long for the motor to settle
 
 
