@@ -199,10 +199,11 @@ def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
     last = homed.c.state().last_motion
     assert last is not None and last["result"] == "held"
     assert homed.c.mode is RobotMode.ENABLED  # held, not faulted
+    time.sleep(0.5)  # "held" is declared within the position tolerance; let the motors settle
     q = homed.world.true_joints()
     assert abs(q[3] - goal[3]) > 20.0  # stopped well short of the goal
     time.sleep(0.3)
-    assert np.allclose(homed.world.true_joints(), q, atol=1e-3)  # and holds
+    assert np.allclose(homed.world.true_joints(), q, atol=1e-3)  # and holds there
     assert any("watchdog" in r["message"] for r in read_audit(homed.audit_path))
 
 
