@@ -173,6 +173,38 @@ def _half_crossing(t: FloatArray, prof: FloatArray, level: float, from_end: bool
     return float(t[-1] if from_end else t[0])
 
 
+def _refine_axis_by_sections(P: FloatArray, w: FloatArray, axis: Line3, tube_mm: float,
+                             section_mm: float = 1.0, iterations: int = 3) -> Line3:
+    """Refit the axis through the weighted centroids of 1 mm cross-sections of the bright
+    component. Speckle clusters touching the wire pull a fit over all voxels by degrees; a
+    line through per-section centroids (each within ``tube_mm`` of the current axis, weighted
+    by the squared excess brightness) weighs every millimetre of wire once."""
+    for _ in range(iterations):
+        rel = P - axis.point
+        t = rel @ axis.direction
+        radial = rel - np.outer(t, axis.direction)
+        near = np.linalg.norm(radial, axis=1) <= tube_mm
+        if near.sum() < 5:
+            return axis
+        bins = np.floor(t[near] / section_mm).astype(np.int64)
+        pts, wts = P[near], w[near] ** 2
+        cents, cw = [], []
+        for b in np.unique(bins):
+            m = bins == b
+            s = float(wts[m].sum())
+            if s > 0 and m.sum() >= 2:
+                cents.append((pts[m] * wts[m, None]).sum(axis=0) / s)
+                cw.append(s)
+        if len(cents) < 5:
+            return axis
+        new = fit_line_pca(np.asarray(cents), np.asarray(cw))
+        if float(new.direction @ axis.direction) < 0:
+            new = Line3(new.point, -new.direction, new.rms_mm, new.length_mm, new.n_points,
+                        new.angle_std_rad, new.point_std_mm)
+        axis = new
+    return axis
+
+
 def find_stylet(vol: Volume, g_nominal_R: ArrayLike, threshold: float | None = None,
                 dynamic_range_db: float | None = 50.0, tube_radius_mm: float = 1.5,
                 expected_length_mm: float = STYLET_LENGTH_MM, seed: int = 0) -> StyletFit:
@@ -204,6 +236,7 @@ def find_stylet(vol: Volume, g_nominal_R: ArrayLike, threshold: float | None = N
     inl = _ransac_line(P, w, max(float(vol.spacing_mm.max()), RANSAC_INLIER_MM),
                        np.random.default_rng(seed))
     axis = fit_line_pca(P[inl], w[inl])
+    axis = _refine_axis_by_sections(P, w, axis, tube_radius_mm)
     gn = np.asarray(g_nominal_R, dtype=np.float64)
     if float(axis.direction @ gn) < 0.0:
         axis = Line3(axis.point, -axis.direction, axis.rms_mm, axis.length_mm, axis.n_points,

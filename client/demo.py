@@ -2,20 +2,34 @@
 
 It drives the services through the public client only, exactly as a workstation would:
 enable, home, a few joint moves with progress, the needle interlock refusing motion, the
-probe calibration job (checked against the simulator's ground truth), then stop and clear.
+probe calibration, the needle-guide calibration, a rotary 3-D scan of the gelatin phantom,
+targeting its most conspicuous inclusion, then stop and clear: calibrate -> scan -> target.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 from rich.console import Console
 
 from daemon.config import RobotConfig
-from protocol.client import RobotClient
-from protocol.errors import InterlockError, TrusbotError
-from protocol.messages import RobotMode
+from protocol.client import RobotClient, call
+from protocol.errors import InterlockError, InternalError, TrusbotError
+from protocol.keys import Keys
+from protocol.messages import (
+    CalibrateNeedleRequest,
+    CalibrateProbeRequest,
+    JobReply,
+    JobRequest,
+    JobsReply,
+    JobState,
+    RobotMode,
+    ScanRequest,
+    SimSceneRequest,
+    TargetRequest,
+)
 from protocol.zenoh_config import ZenohSettings, open_session
 
 console = Console()
@@ -31,30 +45,70 @@ def _q(p: tuple[float, float, float, float]) -> list[float]:
     return [math.radians(p[0]), math.radians(p[1]), math.radians(p[2]), p[3]]
 
 
-def _calibrate_probe(session: object, config: RobotConfig) -> bool:
-    from client.cli import print_probe_calibration
-    from protocol.client import call
-    from protocol.keys import Keys
-    from protocol.messages import CalibrateProbeRequest, JobReply, JobRequest, JobsReply, JobState
-
-    keys = Keys(config.system.name)
-    r = call(session, keys.guidance_cmd("calibrate_probe"),  # type: ignore[arg-type]
-             CalibrateProbeRequest(client="demo", n_poses=16), JobReply, 10.0)
+def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
+    """Start a guidance job and show its progress (one line per stage change) until it ends."""
+    r = call(session, keys.guidance_cmd(name), request, JobReply, 10.0)
     job_id = r.job.progress.job_id
+    last = ""
     while True:
-        st = call(session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id),  # type: ignore[arg-type]
-                  JobsReply, 5.0).jobs[0]
+        st = call(session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply,
+                  5.0).jobs[0]
         p = st.progress
-        console.print(f"\r{p.fraction * 100:5.1f} %  {p.stage}: {p.message}" + " " * 20, end="")
+        line = f"{p.fraction * 100:5.1f} %  {p.stage}: {p.message}"
+        if p.stage != last.split(":")[0].split("%")[-1].strip() or p.state is not JobState.RUNNING:
+            console.print(line)
+            last = line
         if p.state is not JobState.RUNNING:
-            console.print()
             break
         time.sleep(0.5)
-    if st.progress.state is not JobState.DONE or st.result is None:
-        console.print(f"[red]calibration {st.progress.state.value}: {st.error}[/red]")
-        return False
-    print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
-    return True
+    if p.state is not JobState.DONE or st.result is None:
+        raise InternalError(f"{name} {p.state.value}: {st.error.message if st.error else ''}")
+    return st.result
+
+
+def _calibrate_probe(session: Any, keys: Keys) -> None:
+    from client.cli import print_probe_calibration
+
+    res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client="demo", n_poses=16))
+    print_probe_calibration(res["calibration"], res["calibration_id"])
+
+
+def _scene(session: Any, keys: Keys, scene: str) -> None:
+    console.print(f"(lab technician: the {scene} phantom goes in front of the probe)")
+    call(session, keys.guidance_cmd("sim_scene"),
+         SimSceneRequest(client="demo", scene=scene),  # type: ignore[arg-type]
+         JobsReply, 5.0)
+
+
+def _needle_scan_target(session: Any, keys: Keys) -> None:
+    from calib.validation import segment_blobs
+    from drivers.volume_io import read_volume
+
+    console.rule("needle-guide calibration (implanted stylet segment)")
+    _scene(session, keys, "stylet")
+    res = _job(session, keys, "calibrate_needle", CalibrateNeedleRequest(client="demo"))
+    cal = res["calibration"]
+    console.print(f"guide direction g_P = {[round(x, 4) for x in cal['g_P']]}, point q_P = "
+                  f"{[round(x, 2) for x in cal['q_P_mm']]} mm, stylet "
+                  f"{cal['stylet_length_mm']:.1f} mm, stored {res['calibration_id']}")
+    console.rule("rotary 3-D scan of the gelatin phantom (-50..50°, 2.5° steps)")
+    _scene(session, keys, "gelatin")
+    scan = _job(session, keys, "scan", ScanRequest(client="demo", start=-50, stop=50, step=2.5,
+                                                   spacing_mm=1.0))
+    console.print(f"volume {scan['shape']} voxels at {scan['spacing_mm'][0]} mm -> {scan['path']}"
+                  f" (probe calibration {scan['probe_calibration_id']})")
+    vol = read_volume(scan["path"])
+    blobs = sorted(segment_blobs(vol, 6), key=lambda b: -abs(b.contrast))
+    if not blobs:
+        raise InternalError("no inclusion segmented in the scan")
+    target = [float(x) for x in blobs[0].centre_R_mm]
+    console.rule(f"target the most conspicuous inclusion at {[round(x, 1) for x in target]} mm")
+    res = _job(session, keys, "target",
+               TargetRequest(client="demo", target_R_mm=target, mode="tip"))
+    q = res["q_deg_mm"]
+    console.print(f"aimed: ry {q[0]:.2f}°, rx {q[1]:.2f}°, rz {q[2]:.2f}°, d {q[3]:.2f} mm; "
+                  f"insert the {res['needle_length_mm']:.0f} mm needle to the "
+                  f"{res['insertion_depth_mm']:.1f} mm mark")
 
 
 def run_demo(config: RobotConfig) -> int:
@@ -93,8 +147,9 @@ def run_demo(config: RobotConfig) -> int:
                     f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)"
                 )
             console.rule("probe calibration (plane rig in the water tank)")
-            if not _calibrate_probe(session, config):
-                return 1
+            keys = Keys(config.system.name)
+            _calibrate_probe(session, keys)
+            _needle_scan_target(session, keys)
             console.rule("needle-inserted interlock")
             c.set_interlock(True)
             try:

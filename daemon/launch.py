@@ -9,6 +9,8 @@ renders what the probe sees at the drives' true positions (``sim/`` keys).
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import multiprocessing.process
 from contextlib import ExitStack
 
 from daemon.config import RobotConfig
@@ -56,14 +58,61 @@ def start_guidance(
     return svc
 
 
-def run_services(
-    config: RobotConfig, sim: bool, demo: bool, robot: bool = True, guidance: bool = True
-) -> int:
-    """Run until a signal (or, with ``demo``, until the demo ends). Returns an exit code."""
+def _guidance_process(config_json: str, sim: bool, verbose: bool) -> None:
+    """Entry point of the guidance service's own process (``trusbot up``)."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s guidance %(name)s: %(message)s",
+    )
+    config = RobotConfig.model_validate_json(config_json)
+    run_services(config, sim=sim, demo=False, robot=False, guidance=True)
+
+
+def _wait_guidance(config: RobotConfig, timeout_s: float = 60.0) -> None:
+    """Until the guidance service answers (it imports, builds the simulator, grabs a frame)."""
+    import time
+
+    from protocol.client import call
+    from protocol.errors import NotFoundError, NotRunningError
+    from protocol.keys import Keys
+    from protocol.messages import EmptyRequest, FrameReply
+    from protocol.zenoh_config import ZenohSettings, open_session
+
+    settings = ZenohSettings(connect=list(config.guidance.zenoh.listen))
+    deadline = time.monotonic() + timeout_s
+    with open_session(settings) as s:
+        while True:
+            try:
+                call(s, Keys(config.system.name).guidance_cmd("frame"), EmptyRequest(),
+                     FrameReply, 2.0)
+                return
+            except (NotRunningError, NotFoundError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+
+
+def _stop_child(child: multiprocessing.process.BaseProcess) -> None:
+    if child.is_alive():
+        child.terminate()  # SIGTERM: the child closes its sessions and its grabber
+        child.join(timeout=10.0)
+    if child.is_alive():
+        child.kill()
+        child.join(timeout=5.0)
+
+
+def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
+                 guidance: bool = True, verbose: bool = False) -> int:
+    """Run until a signal (or, with ``demo``, until the demo ends). Returns an exit code.
+
+    With both services the guidance service runs in a process of its own, as the paper runs
+    image guidance on its own computer: its image processing can never stall the control loop
+    or the simulated drives (which share the in-process virtual CAN bus with the robot
+    service, so they stay with it).
+    """
     with ExitStack() as stack:
-        probe = prepare_sim_probe(config) if (sim and guidance) else None
+        world = None
         if robot:
-            world = None
             if sim:
                 from simulators.robot_world import SimRobotWorld
 
@@ -71,8 +120,17 @@ def run_services(
             service = stack.enter_context(RobotService(config))
             if world is not None and service.session is not None:
                 world.publish_truth(service.session, service.keys)
-        if guidance:
-            start_guidance(stack, config, sim, probe)
+        if guidance and robot:
+            child = multiprocessing.get_context("spawn").Process(
+                target=_guidance_process, name="trusbot-guidance",
+                args=(config.model_dump_json(), sim, verbose),
+            )
+            child.start()
+            stack.callback(_stop_child, child)
+            _wait_guidance(config)
+            log.info("guidance service up in process %s", child.pid)
+        elif guidance:
+            start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None)
         if demo:
             from client.demo import run_demo
 

@@ -258,6 +258,63 @@ class CalibrationReply(Message):
     active: dict[str, str] = Field(default_factory=dict)
 
 
+Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+
+
+class ScanRequest(Request):
+    """A robotic 3-D scan. Rotary: rz (about the probe axis) from ``start`` to ``stop`` by
+    ``step`` degrees; linear: d (along the insertion axis) in mm. Other joints stay put."""
+
+    kind: Literal["rotary", "linear"] = "rotary"
+    start: FiniteFloat = -60.0
+    stop: FiniteFloat = 60.0
+    step: Annotated[float, Field(gt=0.0, le=30.0, allow_inf_nan=False)] = 1.0
+    spacing_mm: Annotated[float, Field(ge=0.1, le=5.0, allow_inf_nan=False)] = 0.5
+    method: Literal["nearest", "trilinear"] = "nearest"
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    """File stem of the NRRD under the scans folder (default: the job id)."""
+
+
+class CalibrateNeedleRequest(Request):
+    """Scan the implanted stylet segment (rotary ± ``sweep_deg``) and fit the guide (III-B)."""
+
+    sweep_deg: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 15.0
+    step_deg: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 1.0
+    spacing_mm: Annotated[float, Field(ge=0.1, le=2.0, allow_inf_nan=False)] = 0.5
+    needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] = 200.0
+    """Length of the needle the stylet segment stands for (for λ, the offset of others)."""
+    g_nominal_P: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+
+
+class TargetRequest(Request):
+    """Aim the needle guide at a target: a point in R (mm) or a voxel of a stored scan."""
+
+    target_R_mm: Vec3 | None = None
+    volume: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    voxel: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
+                     Field(min_length=3, max_length=3)] | None = None
+    needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] | None = None
+    mode: Literal["line", "tip"] = "line"
+    move: bool = True
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+
+
+Experiment = Literal["string_grid", "reversed", "direct"]
+ALL_EXPERIMENTS: tuple[Experiment, ...] = ("string_grid", "reversed", "direct")
+
+
+class ValidateRequest(Request):
+    experiments: list[Experiment] = Field(default_factory=lambda: list(ALL_EXPERIMENTS))
+    report_dir: Annotated[str, Field(min_length=1, max_length=4096)] = "var/report"
+
+
+class SimSceneRequest(Request):
+    """Simulator only: swap the phantom in the tank (what a lab technician does)."""
+
+    scene: Literal["plane", "grid", "gelatin", "stylet"]
+
+
 REQUEST_MODELS: dict[str, type[Request]] = {
     "enable": EmptyRequest,
     "disable": EmptyRequest,

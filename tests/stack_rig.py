@@ -22,7 +22,12 @@ from tests.robot_rig import make_config, wait_for
 
 
 def stack_config(channel: str, tmp_path: Path, **overrides: Any) -> RobotConfig:
+    """Both services and both simulators share ONE test process here, so reconstruction and
+    rendering (numpy/scipy holding the GIL) can stall the drives' heartbeats; the heartbeats
+    are set longer than in production (``trusbot up`` runs guidance in its own process)."""
     robot_port, guidance_port = free_port(), free_port()
+    overrides.setdefault("drive__heartbeat_ms", 250)
+    overrides.setdefault("drive__master_timeout_ms", 1000)
     cfg = make_config(channel, tmp_path, port=robot_port, **overrides)
     data = cfg.model_dump(mode="python")
     data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{guidance_port}"]

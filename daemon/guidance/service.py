@@ -21,15 +21,17 @@ from daemon.config import RobotConfig
 from daemon.guidance.frames import FrameSource, png_bytes
 from daemon.guidance.jobs import Job, JobRunner
 from daemon.guidance.probe_job import ProbeCalibrationJob
+from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
 from daemon.guidance.store import CalibrationStore
 from daemon.kinematics import kinematics_from_config
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
 from protocol.client import RobotClient
 from protocol.codec import encode, encoding_of
-from protocol.errors import InvalidArgumentError, NotFoundError, TrusbotError
+from protocol.errors import BusyError, InvalidArgumentError, NotFoundError, TrusbotError
 from protocol.keys import Keys
 from protocol.messages import (
+    CalibrateNeedleRequest,
     CalibrateProbeRequest,
     CalibrationReply,
     CalibrationRequest,
@@ -40,6 +42,9 @@ from protocol.messages import (
     JobRequest,
     JobsReply,
     RobotState,
+    ScanRequest,
+    SimSceneRequest,
+    TargetRequest,
 )
 from protocol.zenoh_config import open_session
 
@@ -209,8 +214,42 @@ class GuidanceService:
                 calibration=self.store.load(r.kind, r.id), active=self.store.active_ids()
             )
 
+        def scan_jobs() -> GuidanceJobs:
+            assert self.robot is not None and self.frames is not None
+            return GuidanceJobs(self.config, self.robot, self.frames, self.kinematics,
+                                self.store, self.current_depth)
+
+        def scan(r: ScanRequest) -> JobReply:
+            gj = scan_jobs()
+            slice_calibration(self.store, self.current_depth())  # refuse at once, not in a job
+            return JobReply(job=self.jobs.start("scan", lambda ctx: gj.scan(ctx, r)).status())
+
+        def calibrate_needle(r: CalibrateNeedleRequest) -> JobReply:
+            gj = scan_jobs()
+            slice_calibration(self.store, self.current_depth())
+            started = self.jobs.start("calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r))
+            return JobReply(job=started.status())
+
+        def target(r: TargetRequest) -> JobReply:
+            gj = scan_jobs()
+            gj.target_point(r)  # bad targets are refused here, with the field named
+            gj.active_guide()
+            return JobReply(job=self.jobs.start("target", lambda ctx: gj.target(ctx, r)).status())
+
+        def sim_scene(r: SimSceneRequest) -> JobsReply:
+            if self.sim_world is None:
+                raise NotFoundError("sim_scene exists only on the simulator (--sim)")
+            if self.jobs.running() is not None:
+                raise BusyError("a job is running; the phantom cannot be swapped now")
+            self.sim_world.set_scene(r.scene)
+            return JobsReply(jobs=[])
+
         return [
             Command(k("frame"), EmptyRequest, frame),
+            Command(k("scan"), ScanRequest, scan),
+            Command(k("calibrate_needle"), CalibrateNeedleRequest, calibrate_needle),
+            Command(k("target"), TargetRequest, target),
+            Command(k("sim_scene"), SimSceneRequest, sim_scene),
             Command(k("calibrate_probe"), CalibrateProbeRequest, calibrate_probe),
             Command(k("jobs"), JobRequest, jobs),
             Command(k("cancel"), JobRequest, cancel),

@@ -63,6 +63,7 @@ class RobotService:
 
     def _open(self) -> None:
         cfg = self.config
+        _raise_priority()
         self.session = self._stack.enter_context(open_session(cfg.zenoh))
         session = self.session
         event_pub = session.declare_publisher(self.keys.robot_event, encoding=encoding_of(Event))
@@ -191,6 +192,21 @@ class RobotService:
 
     def __exit__(self, *exc: object) -> None:
         self._stack.close()
+
+
+def _raise_priority(niceness: int = -10) -> None:
+    """Best effort: run the control loop ahead of ordinary processes (needs root/CAP_SYS_NICE;
+    a real installation would use a real-time scheduling class). A loop starved of CPU sends
+    no setpoints, and the drives then fault on following error or master-heartbeat loss."""
+    import os
+
+    try:
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        if current > niceness:
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+            log.info("process priority raised to nice %d", niceness)
+    except (PermissionError, OSError) as exc:
+        log.info("could not raise the process priority (%s); running at normal priority", exc)
 
 
 def run_until_signal(*contexts: object) -> None:

@@ -1,0 +1,287 @@
+"""Scans, needle-guide calibration and targeting: the guidance jobs of paper III-IV.
+
+* ``scan``: the robot steps rz (rotary, about the probe axis) or d (linear, along the insertion
+  axis); at each step a frame acquired at rest is pasted into a live reconstruction in R with
+  the ACTIVE probe calibration; the volume is saved as NRRD (also what was acquired when the job
+  is cancelled or fails mid-way), recording which calibration made it.
+* ``calibrate_needle``: a rotary scan of the implanted stylet, the stylet fitted in the volume,
+  the guide (g, q) expressed in P and stored with the probe calibration it used (III-B).
+* ``target``: the inverse kinematics that puts the guide's line through a target in R, then the
+  move; the robot refuses it while the needle-inserted interlock is set.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calib.kinematics import JointLimitError, JointLimits, TrusKinematics
+from calib.needle import NeedleGuideCalibration, NeedleSegmentationError, calibrate_needle_guide
+from calib.reconstruct import Reconstructor, SliceCalibration, grid_for_sweep, sector_mask
+from calib.targeting import UnreachableTargetError, solve_targeting
+from daemon.config import RobotConfig
+from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.jobs import JobCancelledError, JobContext
+from daemon.guidance.store import CalibrationStore
+from drivers.volume_io import read_volume, write_volume
+from protocol.client import RobotClient
+from protocol.errors import (
+    FaultError,
+    InvalidArgumentError,
+    NotFoundError,
+    OutOfLimitsError,
+    TrusbotError,
+    WrongStateError,
+)
+from protocol.messages import (
+    CalibrateNeedleRequest,
+    RobotMode,
+    ScanRequest,
+    TargetRequest,
+)
+
+log = logging.getLogger(__name__)
+
+ARRAY_HALF_LENGTH_MM = 27.5  # the simulated linear array is 55 mm long
+
+
+def slice_calibration(store: CalibrationStore, depth_mm: float,
+                      shape_px: tuple[int, int] = (576, 720)) -> SliceCalibration:
+    """The active probe calibration at ``depth_mm`` as reconstruction needs it."""
+    doc = store.load("probe")
+    res = doc["result"]
+    scales = res["scales_mm_per_px"]
+    key = next((k for k in scales if float(k) == float(depth_mm)), None)
+    if key is None:
+        raise WrongStateError(
+            f"the active probe calibration {doc['id']} has no scales for depth {depth_mm:g} mm "
+            f"(it has {', '.join(scales)}); calibrate at this depth",
+            {"calibration_id": doc["id"]})
+    sx, sy = scales[key]
+    O_px = (float(res["isocenter_px"][0]), float(res["isocenter_px"][1]))
+    mask = sector_mask(shape_px, O_px, sx, sy, ARRAY_HALF_LENGTH_MM, depth_mm)
+    return SliceCalibration(np.asarray(res["T_P_I"]), sx, sy, O_px, mask,
+                            calibration_id=str(doc["id"]))
+
+
+class GuidanceJobs:
+    """Shared plumbing of the scan-based jobs."""
+
+    def __init__(self, config: RobotConfig, robot: RobotClient, frames: FrameSource,
+                 kinematics: TrusKinematics, store: CalibrationStore,
+                 current_depth: Any) -> None:
+        self.config = config
+        self.robot = robot
+        self.frames = frames
+        self.kin = kinematics
+        self.store = store
+        self.current_depth = current_depth
+        self.scans_dir = Path(config.guidance.storage_dir) / "scans"
+
+    # ------------------------------------------------------------------ helpers
+    def _require_ready(self, what: str) -> list[float]:
+        st = self.robot.state()
+        if st.mode is not RobotMode.ENABLED or not st.homed:
+            raise WrongStateError(f"{what} needs the robot enabled and homed (it is "
+                                  f"{st.mode.value}{'' if st.homed else ', not homed'})")
+        return [j.position for j in st.joints]
+
+    def _move(self, ctx: JobContext, q: list[float], speed: float) -> float:
+        r = self.robot.move_joints(q, speed_scale=speed, watchdog_s=5.0)
+        assert r.move_id is not None
+        st = self.robot.wait_motion(r.move_id, timeout_s=60.0,
+                                    on_progress=lambda _s: ctx.check_cancel())
+        if (st.last_motion or {}).get("result") != "done":
+            raise FaultError(f"move {r.move_id} ended {st.last_motion}")
+        time.sleep(self.config.guidance.settle_s)
+        return time.monotonic()
+
+    def _frame_at_rest(self, ctx: JobContext, after: float) -> PairedFrame:
+        t = after
+        deadline = time.monotonic() + 3.0
+        while True:
+            ctx.check_cancel()
+            f = self.frames.wait_after(t, timeout_s=2.0)
+            if f.info.T_R_P is not None and f.info.robot_moving is False:
+                return f
+            if time.monotonic() > deadline:
+                raise WrongStateError("no frame with the robot at rest and its pose known")
+            t = f.frame.timestamp_s
+
+    def _joint_limits(self) -> JointLimits:
+        lo = tuple(j.lower for j in self.config.joints)
+        hi = tuple(j.upper for j in self.config.joints)
+        return JointLimits(lower=lo, upper=hi)  # type: ignore[arg-type]
+
+    def _sweep(self, q0: list[float], kind: str, start: float, stop: float,
+               step: float) -> list[list[float]]:
+        if kind == "rotary":
+            joint, a, b, s = 2, math.radians(start), math.radians(stop), math.radians(step)
+        else:
+            joint, a, b, s = 3, start, stop, step
+        n = math.floor(abs(b - a) / s + 1e-9) + 1
+        if n > 2000:
+            raise InvalidArgumentError(f"{n} scan steps exceed the limit of 2000",
+                                       {"field": "step", "limit": 2000})
+        sign = 1.0 if b >= a else -1.0
+        values = [a + sign * i * s for i in range(n)]
+        jc = self.config.joints[joint]
+        for v in (values[0], values[-1]):
+            if not jc.lower <= v <= jc.upper:
+                unit = "deg" if kind == "rotary" else "mm"
+                shown = math.degrees(v) if kind == "rotary" else v
+                raise OutOfLimitsError(
+                    f"scan reaches {jc.name} = {shown:.2f} {unit}, outside its limits "
+                    f"[{jc.lower_display:g}, {jc.upper_display:g}] {unit}",
+                    {"field": "start" if v == values[0] else "stop", "joint": jc.name})
+        out = []
+        for v in values:
+            q = list(q0)
+            q[joint] = v
+            out.append(q)
+        return out
+
+    # ------------------------------------------------------------------ scan
+    def scan(self, ctx: JobContext, req: ScanRequest, *,
+             save_as: str | None = None) -> dict[str, Any]:
+        q0 = self._require_ready("scan")
+        depth = self.current_depth()
+        cal = slice_calibration(self.store, depth)
+        steps = self._sweep(q0, req.kind, req.start, req.stop, req.step)
+        grid = grid_for_sweep([self.kin.fk(np.asarray(q)) for q in steps], cal,
+                              spacing_mm=req.spacing_mm)
+        recon = Reconstructor(grid, cal, method=req.method)
+        name = save_as or req.name or ctx.job.id
+        path = self.scans_dir / f"{name}.nrrd"
+        if path.exists():
+            raise InvalidArgumentError(f"scan {name!r} exists; scans are never overwritten",
+                                       {"field": "name"})
+        poses: list[list[list[float]]] = []
+        outcome = "complete"
+        error: TrusbotError | JobCancelledError | None = None
+        try:
+            for i, q in enumerate(steps):
+                ctx.progress(0.9 * i / len(steps), "acquire",
+                             f"frame {i + 1}/{len(steps)}, {recon.n_frames} pasted")
+                t = self._move(ctx, q, req.speed_scale)
+                f = self._frame_at_rest(ctx, t)
+                assert f.info.T_R_P is not None
+                recon.add(f.image, np.asarray(f.info.T_R_P))
+                poses.append(f.info.T_R_P)
+        except (TrusbotError, JobCancelledError) as exc:
+            outcome = "cancelled" if isinstance(exc, JobCancelledError) else "failed"
+            error = exc
+        if recon.n_frames == 0:
+            if error is not None:
+                raise error
+            raise WrongStateError("no frame was acquired")
+        ctx.job.stage = "save"
+        vol = recon.volume(metadata={"calibration_id": cal.calibration_id})
+        write_volume(path, vol, extra={"scan_kind": req.kind, "scan_outcome": outcome,
+                                       "frames": str(recon.n_frames), "job_id": ctx.job.id})
+        result = {
+            "path": str(path), "name": name, "outcome": outcome, "frames": recon.n_frames,
+            "planned_frames": len(steps), "shape": list(vol.data.shape),
+            "spacing_mm": list(map(float, vol.spacing_mm)),
+            "origin_mm": list(map(float, vol.origin_mm)),
+            "probe_calibration_id": cal.calibration_id,
+            "coverage": float(recon.coverage().mean()),
+            "T_R_P_first": poses[0], "q_start": q0,
+        }
+        if error is not None:  # keep what was acquired, then report the interruption
+            log.warning("scan %s %s after %d frames; saved %s", ctx.job.id, outcome,
+                        recon.n_frames, path)
+            ctx.job.result = result
+            raise error
+        ctx.progress(0.95, "return", "back to the start pose")
+        self._move(ctx, q0, req.speed_scale)
+        return result
+
+    # ------------------------------------------------------------------ needle guide
+    def calibrate_needle(self, ctx: JobContext, req: CalibrateNeedleRequest) -> dict[str, Any]:
+        q0 = self._require_ready("calibrate_needle")
+        T_insert = self.kin.fk(np.asarray(q0))
+        rz = math.degrees(q0[2])
+        scan_req = ScanRequest(kind="rotary", start=rz - req.sweep_deg, stop=rz + req.sweep_deg,
+                               step=req.step_deg, spacing_mm=req.spacing_mm)
+        scan = self.scan(ctx, scan_req, save_as=f"{ctx.job.id}-stylet")
+        ctx.progress(0.96, "fit", "finding the stylet in the volume")
+        vol = read_volume(scan["path"])
+        try:
+            guide, _fit = calibrate_needle_guide(vol, T_insert, req.g_nominal_P,
+                                                needle_length_mm=req.needle_length_mm)
+        except NeedleSegmentationError as exc:
+            raise WrongStateError(f"no stylet found in the scan: {exc}") from None
+        result = guide.to_dict()
+        result["probe_calibration_id"] = scan["probe_calibration_id"]
+        provenance = {"source": "calibrate_needle job", "job_id": ctx.job.id, "scan": scan,
+                      "T_R_P_insert": T_insert.tolist(), "request": req.model_dump()}
+        cal_id = self.store.save("needle", result, provenance)
+        return {"calibration_id": cal_id, "calibration": result, "scan": scan["path"]}
+
+    # ------------------------------------------------------------------ targeting
+    def active_guide(self) -> tuple[NeedleGuideCalibration, str]:
+        doc = self.store.load("needle")
+        r = doc["result"]
+        guide = NeedleGuideCalibration(
+            g_P=np.asarray(r["g_P"]), q_P=np.asarray(r["q_P_mm"]),
+            needle_length_mm=float(r.get("needle_length_mm", 200.0)),
+        )
+        return guide, str(doc["id"])
+
+    def target_point(self, req: TargetRequest) -> np.ndarray:
+        if (req.target_R_mm is None) == (req.volume is None):
+            raise InvalidArgumentError("give either target_R_mm or volume + voxel",
+                                       {"field": "target_R_mm"})
+        if req.target_R_mm is not None:
+            return np.asarray(req.target_R_mm, dtype=np.float64)
+        if req.voxel is None:
+            raise InvalidArgumentError("field 'voxel' is required with 'volume'",
+                                       {"field": "voxel"})
+        path = self.scans_dir / f"{req.volume}.nrrd"
+        if not path.exists():
+            raise NotFoundError(f"no scan {req.volume!r}", {"field": "volume"})
+        vol = read_volume(path)
+        ijk = np.asarray(req.voxel, dtype=np.float64)
+        shape = np.asarray(vol.data.shape[:3])
+        if np.any(ijk < 0) or np.any(ijk > shape - 1):
+            raise OutOfLimitsError(f"voxel {req.voxel} outside the volume of shape "
+                                   f"{list(vol.data.shape)}", {"field": "voxel"})
+        return np.asarray(vol.voxel_to_R(ijk), dtype=np.float64).reshape(3)
+
+    def target(self, ctx: JobContext, req: TargetRequest) -> dict[str, Any]:
+        st = self.robot.state()
+        q0 = [j.position for j in st.joints]
+        p = self.target_point(req)
+        guide, guide_id = self.active_guide()
+        try:
+            sol = solve_targeting(p, guide, self.kin, q0, limits=self._joint_limits(),
+                                  needle_length_mm=req.needle_length_mm, mode=req.mode)
+        except UnreachableTargetError as exc:
+            raise OutOfLimitsError(f"target unreachable: {exc}",
+                                   {"field": "target", "distance_mm": exc.distance_mm}) from None
+        except JointLimitError as exc:
+            raise OutOfLimitsError(f"target needs {exc}",
+                                   {"field": "target", "joint": exc.joint}) from None
+        result = {
+            "target_R_mm": p.tolist(), "q": sol.q.tolist(),
+            "q_deg_mm": [math.degrees(sol.q[0]), math.degrees(sol.q[1]),
+                         math.degrees(sol.q[2]), float(sol.q[3])],
+            "distance_mm": sol.distance_mm, "insertion_depth_mm": sol.insertion_depth_mm,
+            "needle_length_mm": sol.needle_length_mm, "mode": sol.mode,
+            "needle_calibration_id": guide_id,
+            "probe_calibration_id": self.store.active_ids().get("probe"),
+            "moved": False,
+        }
+        if req.move:
+            self._require_ready("target")
+            ctx.progress(0.2, "move", "aiming the needle guide")
+            self._move(ctx, sol.q.tolist(), req.speed_scale)
+            result["moved"] = True
+            result["q_reached"] = [j.position for j in self.robot.state().joints]
+        return result

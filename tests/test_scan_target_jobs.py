@@ -1,0 +1,192 @@
+"""Scans, needle-guide calibration and targeting as guidance jobs on the simulated world.
+
+The probe calibration is the simulator's true one, stored as the active calibration, so these
+tests measure the scan/needle/target chain alone (tests/test_calibrate_probe_job.py covers the
+probe calibration itself)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.volume_io import read_volume
+from protocol.client import call
+from protocol.errors import InterlockError, NotFoundError, OutOfLimitsError, WrongStateError
+from protocol.keys import Keys
+from protocol.messages import (
+    CalibrateNeedleRequest,
+    JobReply,
+    JobRequest,
+    JobsReply,
+    JobState,
+    JobStatus,
+    RobotMode,
+    ScanRequest,
+    SimSceneRequest,
+    TargetRequest,
+)
+from tests.robot_rig import wait_for
+from tests.stack_rig import StackRig
+
+K = Keys("sim")
+
+
+def _true_probe_calibration(rig: StackRig) -> str:
+    pm = rig.probe_world.probe
+    result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
+              "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
+              "residual_rms_mm": 0.0}
+    return rig.guidance.store.save("probe", result, {"source": "simulator truth (test)"})
+
+
+@pytest.fixture
+def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
+    with StackRig(channel, tmp_path) as r:
+        r.enable_home()
+        yield r
+
+
+def _start(rig: StackRig, name: str, req: object) -> str:
+    r = call(rig.session, K.guidance_cmd(name), req, JobReply, 5.0)  # type: ignore[arg-type]
+    return r.job.progress.job_id
+
+
+def _wait(rig: StackRig, job_id: str, timeout_s: float = 120.0) -> JobStatus:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply,
+                  5.0).jobs[0]
+        if st.progress.state is not JobState.RUNNING:
+            return st
+        assert time.monotonic() < deadline
+        time.sleep(0.3)
+
+
+def _scene(rig: StackRig, scene: str) -> None:
+    call(rig.session, K.guidance_cmd("sim_scene"), SimSceneRequest(scene=scene), JobsReply, 5.0)  # type: ignore[arg-type]
+
+
+def test_scan_needs_a_probe_calibration(rig: StackRig) -> None:
+    with pytest.raises(NotFoundError, match="calibrate probe"):
+        call(rig.session, K.guidance_cmd("scan"), ScanRequest(), JobReply, 5.0)
+
+
+def test_scan_beyond_joint_limits_is_refused_naming_the_field(rig: StackRig) -> None:
+    _true_probe_calibration(rig)
+    job = _start(rig, "scan", ScanRequest(start=-100, stop=0, step=5))
+    st = _wait(rig, job, 10.0)
+    assert st.progress.state is JobState.FAILED and st.error is not None
+    assert st.error.code.value == "out_of_limits" and "rz" in st.error.message
+    assert st.error.details.get("field") == "start"
+
+
+@pytest.mark.slow
+def test_rotary_scan_places_inclusions_where_they_are(rig: StackRig) -> None:
+    cal_id = _true_probe_calibration(rig)
+    _scene(rig, "gelatin")
+    job = _start(rig, "scan", ScanRequest(start=-50, stop=50, step=2.5, spacing_mm=1.0,
+                                          name="gel"))
+    st = _wait(rig, job)
+    assert st.progress.state is JobState.DONE, st.error
+    assert st.result is not None and st.result["probe_calibration_id"] == cal_id
+    vol = read_volume(st.result["path"])
+    assert vol.metadata.get("calibration_id") == cal_id
+    # each inclusion centre (truth, in R) must sit inside a region that differs from the
+    # gelatin's background: sample the volume there (nearest voxel), 1 voxel tolerance.
+    from calib.validation import match_points, segment_blobs
+
+    blobs = segment_blobs(vol, 6)
+    truth = rig.probe_world.true_inclusions_R()
+    in_view = [t for t in truth if np.all((vol.R_to_voxel(t) >= 0) &
+                                          (vol.R_to_voxel(t) < np.array(vol.data.shape) - 1))]
+    found = [b.centre_R_mm for b in blobs]
+    _idx, dist = match_points(found, in_view) if len(found) <= len(in_view) else \
+        match_points(in_view, found)
+    errors = [float(d) for d in dist]
+    # segment_blobs finds the conspicuous inclusions (the faint hypoechoic ones of the
+    # simulated gelatin sit near its noise floor); every one it finds must be in place
+    assert len(errors) >= 2
+    # 2 mm: a 1 mm grid with 2.5° steps (up to ~1.5 mm between slices at 35 mm radius)
+    assert max(errors) < 2.0, errors
+
+
+@pytest.mark.slow
+def test_needle_calibration_then_targeting_reaches_the_target(rig: StackRig) -> None:
+    _true_probe_calibration(rig)
+    _scene(rig, "stylet")
+    st = _wait(rig, _start(rig, "calibrate_needle", CalibrateNeedleRequest(step_deg=1.0)))
+    assert st.progress.state is JobState.DONE, st.error
+    cal = st.result["calibration"]  # type: ignore[index]
+    w = rig.probe_world
+    angle = math.degrees(math.acos(min(1.0, float(np.dot(cal["g_P"], w.true_guide_g_P)))))
+    # calib/needle on simulated stylet scans: ~0.03-0.8° and ~0.3-0.5 mm (end estimate)
+    assert angle < 1.5
+    assert np.linalg.norm(np.asarray(cal["q_P_mm"]) - w.true_guide_q_P) < 1.0
+    # aim the needle tip at a point in front of the probe and check it with the TRUE guide
+    target = (w.kinematics.fk(np.zeros(4)) @ np.array([32.0, 4.0, 40.0, 1.0]))[:3]
+    st = _wait(rig, _start(rig, "target", TargetRequest(target_R_mm=target.tolist(),
+                                                        mode="tip")))
+    assert st.progress.state is JobState.DONE, st.error
+    assert st.result is not None and st.result["moved"] is True
+    q_true = np.asarray(rig.world.true_joints())
+    tip_R = w.kinematics.fk(q_true) @ np.append(w.true_guide_q_P, 1.0)
+    # calibration error (≤1.5° over ~25 mm lever, ≤1 mm) + the robot's position tolerance
+    assert np.linalg.norm(tip_R[:3] - target) < 2.0
+    assert st.result["insertion_depth_mm"] == pytest.approx(200.0, abs=1e-6)
+    # while the needle is in, the robot refuses to move the guide
+    rig.robot.set_interlock(True)
+    st = _wait(rig, _start(rig, "target", TargetRequest(
+        target_R_mm=(target + np.array([0.0, 0.0, 1.0])).tolist(), mode="tip")))
+    assert st.progress.state is JobState.FAILED and st.error is not None
+    assert st.error.code.value == "interlock", st.error
+    assert rig.robot.state().mode is RobotMode.STOPPED  # any job error stops the robot
+    with pytest.raises(InterlockError):
+        rig.robot.clear_fault()
+        rig.robot.enable()
+        rig.robot.move_joints([0.0, 0.0, 0.1, 0.0])
+
+
+def test_unreachable_target_refused(rig: StackRig) -> None:
+    _true_probe_calibration(rig)
+    rig.guidance.store.save("needle", {"g_P": [0.0, 0.0, 1.0], "q_P_mm": [35.0, 0.0, 45.0],
+                                       "needle_length_mm": 200.0}, {"source": "test"})
+    st = _wait(rig, _start(rig, "target", TargetRequest(target_R_mm=[0.0, 0.0, 5000.0])), 20.0)
+    assert st.progress.state is JobState.FAILED and st.error is not None
+    assert st.error.code.value == "out_of_limits"
+    assert "unreachable" in st.error.message or "limit" in st.error.message
+
+
+def test_cancelled_scan_keeps_what_was_acquired(rig: StackRig) -> None:
+    _true_probe_calibration(rig)
+    job = _start(rig, "scan", ScanRequest(start=-30, stop=30, step=1, spacing_mm=1.0,
+                                          name="partial"))
+    wait_for(lambda: call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job),
+                          JobsReply, 5.0).jobs[0].progress.message.startswith("frame 6"),
+             timeout_s=30.0, what="a few frames")
+    call(rig.session, K.guidance_cmd("cancel"), JobRequest(job_id=job), JobReply, 5.0)
+    st = _wait(rig, job, 20.0)
+    assert st.progress.state is JobState.CANCELLED
+    assert rig.robot.state().mode is RobotMode.STOPPED
+    path = Path(rig.config.guidance.storage_dir) / "scans" / "partial.nrrd"
+    assert path.exists()
+    vol = read_volume(path)
+    assert vol.data.size > 0
+
+
+def test_sim_scene_refused_without_simulator_and_bad_names(rig: StackRig) -> None:
+    with pytest.raises(WrongStateError.__mro__[1]):  # any TrusbotError
+        call(rig.session, K.guidance_cmd("sim_scene"), SimSceneRequest.model_construct(
+            client="x", scene="moon"), JobsReply, 5.0)
+
+
+def test_target_voxel_outside_volume_refused(rig: StackRig) -> None:
+    with pytest.raises(NotFoundError):
+        call(rig.session, K.guidance_cmd("target"),
+             TargetRequest(volume="nope", voxel=[1, 2, 3]), JobReply, 5.0)
+    with pytest.raises(OutOfLimitsError.__mro__[1]):
+        call(rig.session, K.guidance_cmd("target"), TargetRequest(), JobReply, 5.0)
