@@ -145,9 +145,9 @@ def test_needle_calibration_then_targeting_reaches_the_target(rig: StackRig) -> 
     assert st.progress.state is JobState.FAILED and st.error is not None
     assert st.error.code.value == "interlock", st.error
     assert rig.robot.state().mode is RobotMode.STOPPED  # any job error stops the robot
+    rig.robot.clear_fault()
+    rig.robot.enable()
     with pytest.raises(InterlockError):
-        rig.robot.clear_fault()
-        rig.robot.enable()
         rig.robot.move_joints([0.0, 0.0, 0.1, 0.0])
 
 
