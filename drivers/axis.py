@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drivers.drive import Cia402Drive
+from drivers.drive_api import Drive
 
 
 @dataclass
@@ -23,7 +23,7 @@ class Axis:
     max_velocity: float
     max_accel: float
     display_factor: float  # internal -> display: degrees per rad, or 1 for mm
-    drive: Cia402Drive
+    drive: Drive
     homed: bool = False
 
     def to_counts(self, q: float) -> int:

@@ -12,6 +12,10 @@ Process data (written to the drive at ``configure`` by SDO, as for a real drive)
 * TPDO2 ``0x280+id``, every SYNC: velocity actual 0x606C (i32), following error 0x60F4 (i32)
 
 The master sends RPDO1 (setpoints), SYNC and its own heartbeat from the control loop.
+
+The state-machine planner, mode changes, homing and the configuration sequences are
+:class:`drivers.drive_api.Cia402DriveBase`'s, shared with the serial transport
+(:mod:`drivers.serial_cia402`); this module adds SDO object access, PDOs, NMT and heartbeats.
 """
 
 from __future__ import annotations
@@ -19,31 +23,26 @@ from __future__ import annotations
 import contextlib
 import logging
 import struct
-import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import canopen
 
-from drivers.cia402 import (
-    CW_NEW_SETPOINT,
-    Controlword,
-    Mode,
-    State,
-    StatusBit,
-    bit,
-    decode_state,
-    next_command,
+from drivers.drive_api import (
+    Cia402DriveBase,
+    DriveLimits,
+    DriveSetup,
+    EmcyHandler,
+    Feedback,
 )
 from drivers.errors import (
     DriverError,
     DriverInitError,
     DriverOperationError,
     DriverTimeoutError,
-    LimitMismatchError,
 )
+
+__all__ = ["Cia402Drive", "DriveLimits", "DriveSetup", "Feedback"]
 
 log = logging.getLogger(__name__)
 
@@ -56,92 +55,12 @@ _TPDO1 = struct.Struct("<Hib")
 _TPDO2 = struct.Struct("<ii")
 
 
-@dataclass(frozen=True)
-class Feedback:
-    """The drive's latest process data (TPDO1/TPDO2)."""
+class Cia402Drive(Cia402DriveBase):
+    """One CiA 402 drive on CANopen. Thread-safe: the control loop and command threads share it.
 
-    statusword: int
-    position_counts: int
-    mode_display: int
-    velocity_counts_s: int
-    following_error_counts: int
-    mono_time: float
-
-    @property
-    def state(self) -> State:
-        return decode_state(self.statusword)
-
-
-@dataclass(frozen=True)
-class DriveLimits:
-    """Drive-side values read back at enable and compared with the configuration (safety 3)."""
-
-    software_limit_min: int  # 0x607D:1, counts
-    software_limit_max: int  # 0x607D:2, counts
-    max_profile_velocity: int  # 0x607F, counts/s
-    following_error_window: int  # 0x6065, counts
-    following_error_timeout_ms: int  # 0x6066
-    quick_stop_deceleration: int  # 0x6085, counts/s^2
-    quick_stop_option: int  # 0x605A
-    fault_reaction_option: int  # 0x605E
-    abort_connection_option: int  # 0x6007
-    consumer_heartbeat: int  # 0x1016:1 = master id << 16 | time ms
-    producer_heartbeat_ms: int  # 0x1017
-
-    def mismatches(self, expected: DriveLimits) -> list[str]:
-        out = []
-        for name, obj in _LIMIT_OBJECTS.items():
-            got, want = getattr(self, name), getattr(expected, name)
-            if got != want:
-                out.append(f"{name} ({obj}) is {got}, configured {want}")
-        return out
-
-
-_LIMIT_OBJECTS: dict[str, str] = {
-    "software_limit_min": "0x607D:1",
-    "software_limit_max": "0x607D:2",
-    "max_profile_velocity": "0x607F",
-    "following_error_window": "0x6065",
-    "following_error_timeout_ms": "0x6066",
-    "quick_stop_deceleration": "0x6085",
-    "quick_stop_option": "0x605A",
-    "fault_reaction_option": "0x605E",
-    "abort_connection_option": "0x6007",
-    "consumer_heartbeat": "0x1016:1",
-    "producer_heartbeat_ms": "0x1017",
-}
-
-_LIMIT_ADDRESSES: dict[str, tuple[int, int | None]] = {
-    "software_limit_min": (0x607D, 1),
-    "software_limit_max": (0x607D, 2),
-    "max_profile_velocity": (0x607F, None),
-    "following_error_window": (0x6065, None),
-    "following_error_timeout_ms": (0x6066, None),
-    "quick_stop_deceleration": (0x6085, None),
-    "quick_stop_option": (0x605A, None),
-    "fault_reaction_option": (0x605E, None),
-    "abort_connection_option": (0x6007, None),
-    "consumer_heartbeat": (0x1016, 1),
-    "producer_heartbeat_ms": (0x1017, None),
-}
-
-
-@dataclass(frozen=True)
-class DriveSetup:
-    """What ``configure`` writes besides the limits: profile and homing parameters."""
-
-    limits: DriveLimits
-    profile_acceleration: int  # 0x6083 / 0x6084, counts/s^2
-    homing_method: int  # 0x6098
-    home_offset: int  # 0x607C, counts
-    homing_speed: int  # 0x6099:1 and :2, counts/s
-
-
-EmcyHandler = Callable[["Cia402Drive", int, int], None]
-
-
-class Cia402Drive:
-    """One CiA 402 drive. Thread-safe: the control loop and command threads share it."""
+    :param sdo_timeout_s: SDO response timeout (canopen's ``RESPONSE_TIMEOUT``), None to keep
+        canopen's default.
+    """
 
     def __init__(
         self,
@@ -150,21 +69,18 @@ class Cia402Drive:
         eds: Path,
         name: str = "",
         on_emcy: EmcyHandler | None = None,
+        sdo_timeout_s: float | None = None,
     ) -> None:
+        super().__init__(node_id, name, on_emcy)
         self.network = network
-        self.node_id = node_id
-        self.name = name or f"node{node_id}"
         self.node = canopen.RemoteNode(node_id, str(eds))
+        if sdo_timeout_s is not None:
+            self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
         network.add_node(self.node)
-        self._lock = threading.Lock()
-        self._on_emcy = on_emcy
         self._tpdo1: tuple[int, int, int, float] | None = None
         self._tpdo2: tuple[int, int] = (0, 0)
         self._last_heartbeat: float | None = None
         self._nmt_state: int | None = None
-        self.last_emcy: int | None = None
-        self.controlword = int(Controlword.DISABLE_VOLTAGE)
-        self.target_counts = 0
         network.subscribe(TPDO1 + node_id, self._on_tpdo1)
         network.subscribe(TPDO2 + node_id, self._on_tpdo2)
         network.subscribe(HEARTBEAT + node_id, self._on_heartbeat)
@@ -215,7 +131,13 @@ class Cia402Drive:
     def nmt_state(self) -> int | None:
         return self._nmt_state
 
-    # ----------------------------------------------------------------- SDO helpers
+    # ----------------------------------------------------------------- object access
+    def _read_object(self, index: int, sub: int | None = None) -> int:
+        return self._sdo_read(index, sub)
+
+    def _write_object(self, index: int, sub: int | None, value: int) -> None:
+        self._sdo_write(index, sub, value)
+
     def _sdo_read(self, index: int, sub: int | None = None) -> int:
         try:
             var = self.node.sdo[index] if sub is None else self.node.sdo[index][sub]
@@ -247,29 +169,12 @@ class Cia402Drive:
             ) from exc
 
     # ----------------------------------------------------------------- configuration
-    def read_snapshot(self) -> Feedback:
-        """Read statusword, position and mode by SDO (used at start-up: safety 12)."""
-        sw = self._sdo_read(0x6041)
-        pos = self._sdo_read(0x6064)
-        mode = self._sdo_read(0x6061)
-        return Feedback(sw, pos, mode, 0, 0, time.monotonic())
-
     def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None:
         """Write limits, fault reactions, heartbeat and PDO mapping in PRE-OPERATIONAL,
         then start the node. The drive stays disabled."""
-        lim = setup.limits
         try:
             self.node.nmt.state = "PRE-OPERATIONAL"
-            for name, (index, sub) in _LIMIT_ADDRESSES.items():
-                self._sdo_write(index, sub, int(getattr(lim, name)))
-            self._sdo_write(0x6081, None, lim.max_profile_velocity)
-            self._sdo_write(0x6083, None, setup.profile_acceleration)
-            self._sdo_write(0x6084, None, setup.profile_acceleration)
-            self._sdo_write(0x6098, None, setup.homing_method)
-            self._sdo_write(0x607C, None, setup.home_offset)
-            self._sdo_write(0x6099, 1, setup.homing_speed)
-            self._sdo_write(0x6099, 2, max(1, setup.homing_speed // 4))
-            self._sdo_write(0x609A, None, setup.profile_acceleration)
+            self._write_setup(setup)
             self._map_pdos()
             self.node.nmt.state = "OPERATIONAL"
         except DriverError:
@@ -318,18 +223,6 @@ class Cia402Drive:
         rpdo.save()
         tpdo.save()
 
-    def read_limits(self) -> DriveLimits:
-        values = {
-            name: self._sdo_read(index, sub) for name, (index, sub) in _LIMIT_ADDRESSES.items()
-        }
-        return DriveLimits(**values)
-
-    def verify_limits(self, expected: DriveLimits) -> None:
-        """Raise LimitMismatchError naming every object that differs (safety 3)."""
-        bad = self.read_limits().mismatches(expected)
-        if bad:
-            raise LimitMismatchError(f"{self.name}: " + "; ".join(bad), self.node_id)
-
     # ----------------------------------------------------------------- process data out
     def send_rpdo(self) -> None:
         """Send the current controlword and target (the loop calls this every cycle)."""
@@ -344,113 +237,6 @@ class Cia402Drive:
             if target_counts is not None:
                 self.target_counts = target_counts
         self.send_rpdo()
-
-    def quick_stop(self) -> None:
-        self.command(int(Controlword.QUICK_STOP))
-
-    # ----------------------------------------------------------------- state machine
-    def _wait(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                raise DriverTimeoutError(
-                    f"{self.name}: no confirmation of {what} within {timeout_s:g} s", self.node_id
-                )
-            time.sleep(0.002)
-
-    def state(self) -> State:
-        fb = self.feedback
-        if fb is None:
-            raise DriverOperationError(f"{self.name}: no process data received yet", self.node_id)
-        return fb.state
-
-    def transition_to(self, wanted: State, timeout_s: float = 1.0) -> None:
-        """Drive the 402 state machine to ``wanted``; every step is confirmed or raises."""
-        deadline = time.monotonic() + timeout_s
-        for _ in range(6):
-            current = self.state()
-            cmd = next_command(current, wanted)  # raises TransitionRefusedError
-            if cmd is None:
-                return
-            t0 = time.monotonic()
-            self.command(int(cmd))
-            remaining = deadline - time.monotonic()
-            def changed(c: State = current, t: float = t0) -> bool:
-                return self._fresh_state_after(t) not in (None, c)
-
-            try:
-                self._wait(
-                    changed,
-                    max(remaining, 0.0),
-                    f"transition {current.value} -> {wanted.value}",
-                )
-            except DriverTimeoutError:
-                raise DriverTimeoutError(
-                    f"{self.name}: drive stayed in {self.state().value} after controlword "
-                    f"0x{int(cmd):04X} (wanted {wanted.value})",
-                    self.node_id,
-                ) from None
-        if self.state() != wanted:
-            raise DriverOperationError(
-                f"{self.name}: could not reach {wanted.value}, drive is in {self.state().value}",
-                self.node_id,
-            )
-
-    def _fresh_state_after(self, t0: float) -> State | None:
-        fb = self.feedback
-        if fb is None or fb.mono_time < t0:
-            return None
-        return fb.state
-
-    def fault_reset(self, timeout_s: float = 1.0) -> None:
-        """Explicit fault reset (rising edge of controlword bit 7), confirmed or raises."""
-        self.command(int(Controlword.DISABLE_VOLTAGE))
-        time.sleep(0.005)
-        self.command(int(Controlword.FAULT_RESET))
-        t0 = time.monotonic()
-        try:
-            self._wait(
-                lambda: (
-                    self._fresh_state_after(t0)
-                    not in (None, State.FAULT, State.FAULT_REACTION_ACTIVE)
-                ),
-                timeout_s,
-                "fault reset",
-            )
-        finally:
-            self.command(int(Controlword.DISABLE_VOLTAGE))
-
-    def set_mode(self, mode: Mode | int, timeout_s: float = 0.5) -> None:
-        """Write 0x6060 and wait until 0x6061 shows it (safety 8: unconfirmed is an error)."""
-        self._sdo_write(0x6060, None, int(mode))
-        deadline = time.monotonic() + timeout_s
-        while True:
-            shown = self._sdo_read(0x6061)
-            if shown == int(mode):
-                return
-            if time.monotonic() > deadline:
-                raise DriverTimeoutError(
-                    f"{self.name}: mode {getattr(mode, 'name', mode)} ({int(mode)}) not confirmed, "
-                    f"0x6061 shows {shown}",
-                    self.node_id,
-                )
-            time.sleep(0.005)
-
-    def start_homing(self) -> None:
-        """In HOMING mode and OPERATION ENABLED: raise controlword bit 4 to start."""
-        self.command(int(Controlword.ENABLE_OPERATION))
-        time.sleep(0.005)
-        self.command(int(Controlword.ENABLE_OPERATION) | CW_NEW_SETPOINT)
-
-    def homing_status(self) -> tuple[bool, bool]:
-        """(attained, error) from the statusword bits 12 and 13 (with target reached, bit 10)."""
-        fb = self.feedback
-        if fb is None:
-            return (False, False)
-        attained = bit(fb.statusword, StatusBit.OP_SPECIFIC_12) and bit(
-            fb.statusword, StatusBit.TARGET_REACHED
-        )
-        return attained, bit(fb.statusword, StatusBit.OP_SPECIFIC_13)
 
     def detach(self) -> None:
         """Stop listening (the network itself is closed by its owner)."""

@@ -44,7 +44,9 @@ from drivers.axis import Axis
 from drivers.can_bus import SupervisedNetwork, open_network
 from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
 from drivers.drive import Cia402Drive, DriveLimits, DriveSetup
+from drivers.drive_api import Drive
 from drivers.errors import DriverError, LimitMismatchError
+from drivers.serial_cia402 import SerialCia402Drive
 from protocol.errors import (
     BusyError,
     FaultError,
@@ -140,8 +142,27 @@ class RobotController:
         )
         self.axes: list[Axis] = []
         for j in config.joints:
-            drive = Cia402Drive(self.network, j.node_id, eds, j.name, on_emcy=self._on_emcy)
-            drive.node.sdo.RESPONSE_TIMEOUT = config.can.sdo_timeout_s
+            drive: Drive
+            if j.transport == "serial":  # the same CiA 402 logic over EPOS4 serial objects
+                drive = SerialCia402Drive(
+                    str(j.serial_port),
+                    j.node_id,
+                    eds,
+                    j.name,
+                    on_emcy=self._on_emcy,
+                    on_error=self._library_error,
+                    poll_period_s=self._period,
+                    request_timeout_s=config.can.sdo_timeout_s,
+                )
+            else:
+                drive = Cia402Drive(
+                    self.network,
+                    j.node_id,
+                    eds,
+                    j.name,
+                    on_emcy=self._on_emcy,
+                    sdo_timeout_s=config.can.sdo_timeout_s,
+                )
             self.axes.append(
                 Axis(
                     name=j.name,
@@ -460,7 +481,7 @@ class RobotController:
             where, None, f"exception in {where}: {type(exc).__name__}: {exc}", tag="library"
         )
 
-    def _on_emcy(self, drive: Cia402Drive, code: int, register: int) -> None:
+    def _on_emcy(self, drive: Drive, code: int, register: int) -> None:
         self.events.emit(
             "emcy",
             f"{drive.name}: EMCY 0x{code:04X}",

@@ -1,0 +1,243 @@
+"""Hardware-in-loop rig on SocketCAN ``vcan0``: simulated drives as separate processes, a
+candump-style capture of the bus, and helpers to read CiA 402 frames from it.
+
+Frame timestamps are the kernel's receive times (``can.Message.timestamp``, wall clock), so
+bounds are measured on the wire, not on when a Python thread got round to a frame.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.cia402 import State, decode_state
+
+VCAN = "vcan0"
+ROOT = Path(__file__).resolve().parents[2]
+CAPTURE_DIR = ROOT / "var" / "hil"
+PYTHON = sys.executable
+NODES = (1, 2, 3, 4)
+MASTER_ID = 127
+EMCY_HEARTBEAT = 0x8130
+# Timing of the hil configuration. The suite runs in a 2-vCPU VM under software emulation (no
+# KVM; scripts/hil-vm), where Python is 10-30x slower than on the host and an SDO round trip
+# takes ~17 ms: the periods are doubled from sim.toml (heartbeats 100 ms, consumer 500 ms, loop
+# 50 Hz, SDO timeout 2 s). Every bound below is computed from these values, as specified
+# (3 heartbeat periods + one loop period), so the tests check the same rule at a slower clock.
+HIL_TIMING: dict[str, Any] = {
+    "drive__heartbeat_ms": 100,
+    "drive__master_heartbeat_ms": 100,
+    "drive__master_timeout_ms": 500,
+    "loop__rate_hz": 50.0,
+    "can__sdo_timeout_s": 2.0,
+}
+
+DRIVE_TICK_HZ = 100.0  # drive processes' physics/heartbeat tick (light for an emulated VM)
+
+
+def vcan_missing_reason(channel: str = VCAN) -> str | None:
+    """None if a raw CAN socket can be bound to ``channel``, else why not (for pytest.skip)."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no AF_CAN"
+    try:
+        sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return (
+            f"the kernel has no SocketCAN (AF_CAN socket: {exc.strerror}); "
+            "run scripts/hil-vm to run the hil suite in a VM with a CAN-capable kernel"
+        )
+    try:
+        sock.bind((channel,))
+    except OSError as exc:
+        return (
+            f"no CAN interface {channel} ({exc.strerror}); create it with "
+            f"'ip link add dev {channel} type vcan && ip link set up {channel}'"
+        )
+    finally:
+        sock.close()
+    return None
+
+
+class Capture(can.Listener):
+    """Every frame on the channel, kept in memory and written to an ASC file (candump-style)."""
+
+    def __init__(self, path: Path, channel: str = VCAN) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.bus = can.Bus(interface="socketcan", channel=channel)
+        self.writer = can.ASCWriter(str(path))
+        self.frames: list[can.Message] = []
+        self._lock = threading.Lock()
+        self.notifier = can.Notifier(self.bus, [self, self.writer], timeout=0.05)
+        self._closed = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self.frames.append(msg)
+
+    def select(
+        self, cob_id: int | None = None, after: float = 0.0, before: float = float("inf")
+    ) -> list[can.Message]:
+        with self._lock:
+            frames = list(self.frames)
+        return [
+            m
+            for m in frames
+            if after <= m.timestamp < before and (cob_id is None or m.arbitration_id == cob_id)
+        ]
+
+    def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+            time.sleep(0.01)
+
+    def send(self, cob_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.notifier.stop()
+        self.writer.stop()
+        self.bus.shutdown()
+
+
+def tpdo1(msg: can.Message) -> tuple[int, int, int]:
+    """(statusword, position counts, mode display) of a TPDO1 frame."""
+    sw, pos, mode = struct.unpack("<Hib", bytes(msg.data))
+    return sw, pos, mode
+
+
+def tpdo1_state(msg: can.Message) -> State:
+    return decode_state(tpdo1(msg)[0])
+
+
+def rpdo1(msg: can.Message) -> tuple[int, int]:
+    """(controlword, target counts) of an RPDO1 frame."""
+    cw, target = struct.unpack("<Hi", bytes(msg.data))
+    return cw, target
+
+
+def emcy_code(msg: can.Message) -> int:
+    return int.from_bytes(bytes(msg.data[:2]), "little")
+
+
+class DriveProcesses:
+    """One ``python -m simulators.cia402`` process per node on the channel."""
+
+    def __init__(
+        self,
+        node_ids: Sequence[int],
+        log_dir: Path,
+        channel: str = VCAN,
+        rate_hz: float = DRIVE_TICK_HZ,
+    ) -> None:
+        self.node_ids = tuple(node_ids)
+        self.channel = channel
+        self.rate_hz = rate_hz
+        self.log_dir = log_dir
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[int, subprocess.Popen[bytes]] = {}
+
+    def start(self, node: int) -> None:
+        log = (self.log_dir / f"drive{node}.log").open("ab")
+        bus = ["--interface", "socketcan", "--channel", self.channel]
+        args = ["--node", str(node), "--seed", str(node), "--rate", str(self.rate_hz), *bus]
+        self.procs[node] = subprocess.Popen(
+            [PYTHON, "-m", "simulators.cia402", *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        log.close()
+
+    def ensure_running(self, capture: Capture, timeout_s: float = 180.0) -> None:
+        """Start missing or dead drives, then wait for a heartbeat of every node."""
+        t0 = time.time()
+        for node in self.node_ids:
+            p = self.procs.get(node)
+            if p is None or p.poll() is not None:
+                self.start(node)
+        capture.wait_for(
+            lambda: all(capture.select(0x700 + n, after=t0) for n in self.node_ids),
+            timeout_s,
+            f"heartbeats of drives {list(self.node_ids)}",
+        )
+
+    def kill(self, node: int) -> float:
+        """SIGKILL one drive process; returns the wall time of the kill."""
+        p = self.procs[node]
+        t = time.time()
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10.0)
+        return t
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5.0)
+
+
+class ServiceProcess:
+    """The robot service (RobotService: zenoh + controller) as a process of its own."""
+
+    def __init__(self, config_path: Path, log_path: Path) -> None:
+        self.log_path = log_path
+        with log_path.open("ab") as log:
+            self.proc = subprocess.Popen(
+                [PYTHON, "-m", "tests.hil.robotd", str(config_path)],
+                cwd=ROOT,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+
+    def kill(self) -> float:
+        t = time.time()
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10.0)
+        return t
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5.0)
+
+
+def last_before(frames: Iterable[can.Message], t: float) -> can.Message | None:
+    out = None
+    for m in frames:
+        if m.timestamp <= t:
+            out = m
+    return out
+
+
+def pid_alive(pid: int) -> bool:
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, 0)
+        return True
+    return False
