@@ -41,6 +41,15 @@ calibration_app = typer.Typer(help="Stored calibrations.", no_args_is_help=True)
 app.add_typer(calibrate_app, name="calibrate")
 app.add_typer(calib_app, name="calib")
 app.add_typer(calibration_app, name="calibration")
+
+
+def _mount_security() -> None:
+    from daemon.security.cli import security_app
+
+    app.add_typer(security_app, name="security")
+
+
+_mount_security()
 console = Console()
 err_console = Console(stderr=True)
 
@@ -60,15 +69,25 @@ def _setup_logging(verbose: bool, quiet: bool = False) -> None:
             logging.getLogger(noisy).setLevel(logging.WARNING)
 
 
-def _load(config: Path | None, sim: bool) -> RobotConfig:
+InsecureOpt = Annotated[bool, typer.Option(
+    "--insecure", help="Start even if reachable beyond this host without TLS/auth/ACL.")]
+
+
+def _load(config: Path | None, sim: bool, insecure: bool = False) -> RobotConfig:
     if config is None and not sim:
         err_console.print("error: give --config FILE, or --sim for the embedded simulation")
         raise typer.Exit(2)
     try:
-        return load_config(config) if config is not None else default_sim_config()
+        cfg = load_config(config) if config is not None else default_sim_config()
     except ConfigError as exc:
         err_console.print(f"error: {exc}")
         raise typer.Exit(2) from None
+    if insecure:
+        data = cfg.model_dump(mode="python")
+        data["zenoh"]["allow_insecure"] = True
+        data["guidance"]["zenoh"]["allow_insecure"] = True
+        cfg = RobotConfig.model_validate(data)
+    return cfg
 
 
 @app.command()
@@ -76,12 +95,14 @@ def robotd(
     config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
     sim: Annotated[bool, typer.Option("--sim", help="Run on simulated drives.")] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    insecure: InsecureOpt = False,
 ) -> None:
     """Run the robot service (owns the drives, the control loop and the safety supervisor)."""
     from daemon.launch import run_robot
 
     _setup_logging(verbose)
-    run_robot(_load(config, sim), sim=sim, demo=False)
+    raise typer.Exit(_run_guarded(lambda: run_robot(_load(config, sim, insecure), sim=sim,
+                                                    demo=False)))
 
 
 @app.command()
@@ -92,13 +113,15 @@ def up(
         bool, typer.Option("--demo", help="Run the scripted demo against the services, then exit.")
     ] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    insecure: InsecureOpt = False,
 ) -> None:
     """Start every service (and with --sim the simulated world) on this machine."""
     from daemon.launch import run_services
 
     _setup_logging(verbose, quiet=demo)
-    code = run_services(_load(config, sim), sim=sim, demo=demo)
-    raise typer.Exit(code)
+    cfg = _load(config, sim, insecure)
+    raise typer.Exit(_run_guarded(lambda: run_services(cfg, sim=sim, demo=demo,
+                                                       verbose=verbose)))
 
 
 @app.command()
@@ -106,12 +129,26 @@ def guided(
     config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
     sim: Annotated[bool, typer.Option("--sim", help="Use the simulated probe.")] = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    insecure: InsecureOpt = False,
 ) -> None:
     """Run the guidance service (frame grabber, calibrations, scans, targeting)."""
     from daemon.launch import run_services
 
     _setup_logging(verbose)
-    raise typer.Exit(run_services(_load(config, sim), sim=sim, demo=False, robot=False))
+    cfg = _load(config, sim, insecure)
+    raise typer.Exit(_run_guarded(lambda: run_services(cfg, sim=sim, demo=False, robot=False)))
+
+
+def _run_guarded(fn: Any) -> int:
+    """Start-up failures a user can fix (insecure network config, a drive missing) as one
+    clear line and exit code 2, not a traceback."""
+    from daemon.security.check import InsecureConfigError
+
+    try:
+        return int(fn())
+    except InsecureConfigError as exc:
+        err_console.print(f"error: {exc}")
+        return 2
 
 
 @app.command()
@@ -502,6 +539,132 @@ def calibrate_probe_cmd(
     _print_job_end(st)
     assert st.result is not None
     print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
+
+
+def _run_job(connect: list[str] | None, system: str, name: str, request: Any,
+             no_wait: bool) -> Any:
+    from protocol.messages import JobReply
+
+    try:
+        r = _guidance_call(connect, system, name, request, JobReply)
+        job_id = r.job.progress.job_id
+        console.print(f"job {job_id} started")
+        if no_wait:
+            return None
+        st = _follow_job(connect, system, job_id)
+    except TrusbotError as exc:
+        _fail(exc)
+        return None
+    _print_job_end(st)
+    return st.result
+
+
+class ScanKind(StrEnum):
+    rotary = "rotary"
+    linear = "linear"
+
+
+@app.command()
+def scan(
+    kind: Annotated[ScanKind, typer.Argument(help="rotary (rz, degrees) or linear (d, mm)")],
+    start: Annotated[float, typer.Option("--from", help="Start (deg or mm).")] = -60.0,
+    stop: Annotated[float, typer.Option("--to", help="End (deg or mm).")] = 60.0,
+    step: Annotated[float, typer.Option("--step", help="Step (deg or mm).")] = 1.0,
+    spacing: Annotated[float, typer.Option("--spacing", help="Voxel size (mm).")] = 0.5,
+    method: Annotated[str, typer.Option(help="nearest or trilinear")] = "nearest",
+    name: Annotated[str | None, typer.Option(help="Name of the saved volume.")] = None,
+    no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Robotic 3-D scan reconstructed in the robot frame and saved as NRRD (3D Slicer)."""
+    from protocol.messages import ScanRequest
+
+    req = ScanRequest(client="cli", kind=kind.value, start=start, stop=stop, step=step,
+                      spacing_mm=spacing, method=method, name=name)  # type: ignore[arg-type]
+    res = _run_job(connect, system, "scan", req, no_wait)
+    if res:
+        console.print(f"{res['frames']} frames -> {res['path']} ({res['shape']} voxels of "
+                      f"{res['spacing_mm'][0]} mm, probe calibration "
+                      f"{res['probe_calibration_id']})")
+
+
+@calibrate_app.command("needle")
+def calibrate_needle_cmd(
+    sweep: Annotated[float, typer.Option(help="Rotary sweep ± (deg).")] = 15.0,
+    step: Annotated[float, typer.Option(help="Step (deg).")] = 1.0,
+    needle_length: Annotated[float, typer.Option(help="Needle length (mm).")] = 200.0,
+    no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Scan the implanted stylet segment and calibrate the needle guide (g, q in P)."""
+    from protocol.messages import CalibrateNeedleRequest
+
+    req = CalibrateNeedleRequest(client="cli", sweep_deg=sweep, step_deg=step,
+                                 needle_length_mm=needle_length)
+    res = _run_job(connect, system, "calibrate_needle", req, no_wait)
+    if res:
+        c = res["calibration"]
+        console.print(f"needle guide {res['calibration_id']}: g_P {c['g_P']}, q_P {c['q_P_mm']} "
+                      f"mm, stylet {c['stylet_length_mm']:.2f} mm, residual "
+                      f"{c['residual_rms_mm']:.3f} mm")
+
+
+@app.command()
+def target(
+    point: Annotated[list[float] | None, typer.Argument(help="X Y Z in R, mm")] = None,
+    volume: Annotated[str | None, typer.Option(help="A stored scan's name.")] = None,
+    voxel: Annotated[tuple[float, float, float] | None, typer.Option(
+        help="I J K voxel of --volume.")] = None,
+    needle_length: Annotated[float | None, typer.Option(help="Needle in use (mm).")] = None,
+    tip: Annotated[bool, typer.Option("--tip", help="Put the needle TIP on the target.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Solve, do not move.")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Aim the needle guide at a target and report the insertion depth."""
+    from protocol.messages import TargetRequest
+
+    if point is not None and len(point) != 3:
+        err_console.print("error: give X Y Z (3 numbers, mm)")
+        raise typer.Exit(2)
+    req = TargetRequest(client="cli", target_R_mm=point, volume=volume,
+                        voxel=list(voxel) if voxel else None, needle_length_mm=needle_length,
+                        mode="tip" if tip else "line", move=not dry_run)
+    res = _run_job(connect, system, "target", req, False)
+    if res:
+        q = res["q_deg_mm"]
+        console.print(f"{'moved' if res['moved'] else 'solved'}: ry {q[0]:.2f}°, rx {q[1]:.2f}°, "
+                      f"rz {q[2]:.2f}°, d {q[3]:.2f} mm; insertion depth "
+                      f"{res['insertion_depth_mm']:.1f} mm for the {res['needle_length_mm']:.0f} "
+                      f"mm needle (line-target distance {res['distance_mm']:.2g} mm)")
+
+
+@app.command("run")
+def run_plan_cmd(
+    plan: Annotated[Path, typer.Argument(help="Plan file (TOML, docs/plan-format.md).")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Run a scripted plan over zenoh; any error stops the robot."""
+    from client.plan import PlanError, PlanStepError, load_plan, run_plan
+
+    try:
+        steps = load_plan(plan)
+    except PlanError as exc:
+        err_console.print(f"error: {exc}")
+        raise typer.Exit(2) from None
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    with open_session(settings) as session:
+        try:
+            results = run_plan(session, steps, system=system,
+                               on_progress=lambda i, do, msg: console.print(
+                                   f"step {i} {do}: {msg}"))
+        except (PlanError, PlanStepError, TrusbotError) as exc:
+            err_console.print(f"[red]plan stopped, robot stopped[/red]: {exc}")
+            raise typer.Exit(1) from None
+    console.print(f"plan finished: {len(results)} steps")
 
 
 @app.command()

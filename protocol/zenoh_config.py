@@ -22,7 +22,11 @@ class ZenohSettings(BaseModel):
     listen: list[str] = Field(default_factory=list)
     connect: list[str] = Field(default_factory=list)
     config_file: Path | None = None
-    """A zenoh JSON5 config merged first (ACL, TLS, users); the fields above override it."""
+    """A zenoh JSON5 config read first (ACL, TLS, users); ``mode`` and the endpoint lists above
+    always replace the file's (give the endpoints here, explicitly, also with a file)."""
+    allow_insecure: bool = False
+    """Start even when the session is reachable beyond this host without TLS, authentication
+    and access control (the services refuse that otherwise; ``--insecure`` sets this)."""
 
     @field_validator("listen", "connect")
     @classmethod
@@ -52,6 +56,15 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     return conf
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a session; callers must use it as a context manager (``with open_session(s) as z``)."""
-    return zenoh.open(zenoh_config(settings))
+def open_session(settings: ZenohSettings, check: str | None = None) -> zenoh.Session:
+    """Open a session; callers must use it as a context manager (``with open_session(s) as z``).
+
+    ``check`` names a service: its configuration is refused when it is reachable beyond this
+    host unprotected (``daemon.security.check_secure``) unless ``allow_insecure``.
+    """
+    conf = zenoh_config(settings)
+    if check is not None:
+        from daemon.security.check import check_secure
+
+        check_secure(conf, insecure=settings.allow_insecure, what=check)
+    return zenoh.open(conf)

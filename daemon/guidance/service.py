@@ -79,7 +79,7 @@ class GuidanceService:
 
     def _open(self) -> None:
         g = self.config.guidance
-        self.session = self._stack.enter_context(open_session(g.zenoh))
+        self.session = self._stack.enter_context(open_session(g.zenoh, check="guidance service"))
         session = self.session
         self.robot = RobotClient(session, self.config.system.name, client_id="guidance")
         sub = zext.declare_advanced_subscriber(

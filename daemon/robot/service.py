@@ -64,7 +64,7 @@ class RobotService:
     def _open(self) -> None:
         cfg = self.config
         _raise_priority()
-        self.session = self._stack.enter_context(open_session(cfg.zenoh))
+        self.session = self._stack.enter_context(open_session(cfg.zenoh, check="robot service"))
         session = self.session
         event_pub = session.declare_publisher(self.keys.robot_event, encoding=encoding_of(Event))
         self._stack.callback(event_pub.undeclare)

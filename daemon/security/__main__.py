@@ -1,0 +1,3 @@
+from daemon.security.cli import main
+
+main()
