@@ -394,6 +394,59 @@ def robot_interlock(
         _fail(exc)
 
 
+def record_frames(session: Any, system: str, out: Path, n_frames: int,
+                  timeout_s: float = 30.0) -> int:
+    """Record ``n_frames`` of the ``guidance/frame`` stream into a PLUS sequence (images,
+    timestamps, the measured ``ProbeToReferenceTransform`` = T_R_P, depth per frame)."""
+    import queue
+
+    import numpy as np
+
+    from daemon.guidance.frames import frame_from_sample
+    from drivers.sequence_io import SequenceWriter
+    from protocol.keys import Keys
+
+    q: queue.Queue[Any] = queue.Queue(maxsize=4 * n_frames)
+    sub = session.declare_subscriber(Keys(system).frame,
+                                     lambda s: q.put_nowait(s) if not q.full() else None)
+    deadline = time.monotonic() + timeout_s
+    try:
+        with SequenceWriter(out, extra_header={"TrusbotSystem": system}) as w:
+            while len(w) < n_frames:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                try:
+                    sample = q.get(timeout=remaining)
+                except queue.Empty:
+                    break
+                image, info = frame_from_sample(sample)
+                T = None if info.T_R_P is None else np.asarray(info.T_R_P)
+                w.add_image(image, info.timestamp_s, {"ProbeToReferenceTransform": T},
+                            fields={"DepthMm": f"{info.depth_mm or 0:g}"})
+            return len(w)
+    finally:
+        sub.undeclare()
+
+
+@app.command()
+def record(
+    out: Annotated[Path, typer.Argument(help="PLUS sequence to write (.igs.mha).")],
+    frames: Annotated[int, typer.Option("--frames", min=1, max=100_000)] = 100,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Record the live frames with their robot poses as a PLUS .igs.mha sequence (opens in
+    PLUS and 3D Slicer; replays through the `sequence` grabber backend)."""
+    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    with open_session(settings) as session:
+        n = record_frames(session, system, out, frames)
+    if n == 0:
+        err_console.print("error: no frames received (is the guidance service running?)")
+        raise typer.Exit(1)
+    console.print(f"recorded {n} frames -> {out}")
+
+
 # ------------------------------------------------------------------------- guidance jobs
 def _guidance_call(
     connect: list[str] | None,

@@ -119,3 +119,21 @@ def test_slow_viewer_never_stalls_commands(rig: StackRig) -> None:
         sub.undeclare()
     assert got and got[-1].width == 720
     assert got[-1].seq > got[0].seq
+
+
+def test_record_live_frames_as_plus_sequence(rig: StackRig, tmp_path: Path) -> None:
+    from client.cli import record_frames
+    from drivers.sequence_io import read_sequence
+
+    wait_for(lambda: _paired(rig), what="paired frames")
+    out = tmp_path / "live.igs.mha"
+    n = record_frames(rig.session, "sim", out, 5, timeout_s=10.0)
+    assert n == 5
+    seq = read_sequence(out)
+    assert seq.images.shape == (5, 576, 720)
+    assert np.all(np.diff(seq.timestamps_s) > 0)
+    T = seq.transforms["ProbeToReferenceTransform"]
+    assert T.shape == (5, 4, 4)
+    st = rig.robot.state()
+    assert st.T_R_P is not None
+    assert np.allclose(T[-1], np.asarray(st.T_R_P), atol=1e-6)  # robot at rest at home
