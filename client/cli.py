@@ -18,6 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from client.handeye_cli import calib_handeye_command, handeye_app
 from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
 from protocol.client import RobotClient
 from protocol.errors import TrusbotError
@@ -41,6 +42,8 @@ calibration_app = typer.Typer(help="Stored calibrations.", no_args_is_help=True)
 app.add_typer(calibrate_app, name="calibrate")
 app.add_typer(calib_app, name="calib")
 app.add_typer(calibration_app, name="calibration")
+app.add_typer(handeye_app, name="handeye")
+calib_app.command("handeye")(calib_handeye_command)
 
 
 def _mount_security() -> None:
@@ -718,6 +721,29 @@ def run_plan_cmd(
             err_console.print(f"[red]plan stopped, robot stopped[/red]: {exc}")
             raise typer.Exit(1) from None
     console.print(f"plan finished: {len(results)} steps")
+
+
+@app.command()
+def validate(
+    sim: Annotated[bool, typer.Option("--sim", help="On the simulated world (required).")] = False,
+    report: Annotated[Path, typer.Option("--report", help="Report folder.")] = Path("var/report"),
+    experiment: Annotated[list[str] | None, typer.Option(
+        help="string_grid, reversed, direct (repeatable; default all).")] = None,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """The paper's three validation experiments on the simulated world: Markdown, JSON, PNG."""
+    from protocol.messages import ValidateRequest
+
+    if not sim:
+        err_console.print("error: validation needs the simulated world's ground truth: --sim")
+        raise typer.Exit(2)
+    req = ValidateRequest(client="cli", report_dir=str(report.resolve()),
+                          experiments=experiment or ["string_grid", "reversed", "direct"])  # type: ignore[arg-type]
+    res = _run_job(connect, system, "validate", req, False)
+    if res:
+        console.print(f"report in {res['report_dir']}: {', '.join(res['files'])}")
+        console.print_json(data=res["summary"])
 
 
 @app.command()

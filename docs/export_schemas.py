@@ -15,8 +15,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from daemon.guidance.probe_job import ProbeObservations  # noqa: E402
+from daemon.handeye_files import HandEyeObservations  # noqa: E402
 
-SCHEMAS = {"probe-observations.schema.json": ProbeObservations}
+SCHEMAS = {
+    "probe-observations.schema.json": ProbeObservations,
+    "handeye-observations.schema.json": HandEyeObservations,
+}
 
 
 def render(model: type) -> str:

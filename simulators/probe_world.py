@@ -89,7 +89,7 @@ class SimProbeWorld:
     def set_scene(self, name: str) -> None:
         """Swap the phantom in the tank, placed as a lab technician would at the probe's
         current true pose: the plane rig stays in the tank; the gelatin block in front of the
-        probe (centre 25 mm deep, mid-array); the stylet segment implanted through the TRUE
+        probe (centre 30 mm deep, mid-array); the stylet segment implanted through the TRUE
         needle guide (its distal end at the guide's q, 25 mm along g)."""
         if name == "plane":
             scene = make_scene("plane")
@@ -98,7 +98,7 @@ class SimProbeWorld:
             T_W_P = self.true_T_W_P() if hasattr(self, "_q_true") else np.eye(4)
             if name == "gelatin":
                 T_W_B = T_W_P.copy()
-                T_W_B[:3, 3] = (T_W_P @ np.array([35.6, 0.0, 31.4, 1.0]))[:3]
+                T_W_B[:3, 3] = (T_W_P @ np.array([40.6, 0.0, 31.4, 1.0]))[:3]
                 scene = gelatin_scene(T_W_B)
                 self.phantom_pose_W = T_W_B
             elif name == "stylet":

@@ -198,9 +198,12 @@ class GuidanceJobs:
                         recon.n_frames, path)
             ctx.job.result = result
             raise error
+        self.last_volume = vol  # with its compounding weights (NRRD keeps no coverage)
         ctx.progress(0.95, "return", "back to the start pose")
         self._move(ctx, q0, req.speed_scale)
         return result
+
+    last_volume: Any = None
 
     # ------------------------------------------------------------------ needle guide
     def calibrate_needle(self, ctx: JobContext, req: CalibrateNeedleRequest) -> dict[str, Any]:
@@ -211,7 +214,9 @@ class GuidanceJobs:
                                step=req.step_deg, spacing_mm=req.spacing_mm)
         scan = self.scan(ctx, scan_req, save_as=f"{ctx.job.id}-stylet")
         ctx.progress(0.96, "fit", "finding the stylet in the volume")
-        vol = read_volume(scan["path"])
+        # the in-memory volume: its weights mark the voxels the fan covered, which the
+        # background statistics of the stylet threshold must be taken from
+        vol = self.last_volume if self.last_volume is not None else read_volume(scan["path"])
         try:
             guide, _fit = calibrate_needle_guide(vol, T_insert, req.g_nominal_P,
                                                 needle_length_mm=req.needle_length_mm)

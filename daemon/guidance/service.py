@@ -23,6 +23,7 @@ from daemon.guidance.jobs import Job, JobRunner
 from daemon.guidance.probe_job import ProbeCalibrationJob
 from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
 from daemon.guidance.store import CalibrationStore
+from daemon.guidance.validate_job import run_validation
 from daemon.kinematics import kinematics_from_config
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
@@ -45,6 +46,7 @@ from protocol.messages import (
     ScanRequest,
     SimSceneRequest,
     TargetRequest,
+    ValidateRequest,
 )
 from protocol.zenoh_config import open_session
 
@@ -236,6 +238,18 @@ class GuidanceService:
             gj.active_guide()
             return JobReply(job=self.jobs.start("target", lambda ctx: gj.target(ctx, r)).status())
 
+        def validate(r: ValidateRequest) -> JobReply:
+            if self.sim_world is None:
+                raise NotFoundError("validate runs the paper's experiments on the simulated "
+                                    "world: start the services with --sim")
+            gj = scan_jobs()
+            slice_calibration(self.store, self.current_depth())
+            gj.active_guide()
+            world = self.sim_world
+            started = self.jobs.start(
+                "validate", lambda ctx: run_validation(ctx, gj, self.store, world, r))
+            return JobReply(job=started.status())
+
         def sim_scene(r: SimSceneRequest) -> JobsReply:
             if self.sim_world is None:
                 raise NotFoundError("sim_scene exists only on the simulator (--sim)")
@@ -250,6 +264,7 @@ class GuidanceService:
             Command(k("calibrate_needle"), CalibrateNeedleRequest, calibrate_needle),
             Command(k("target"), TargetRequest, target),
             Command(k("sim_scene"), SimSceneRequest, sim_scene),
+            Command(k("validate"), ValidateRequest, validate),
             Command(k("calibrate_probe"), CalibrateProbeRequest, calibrate_probe),
             Command(k("jobs"), JobRequest, jobs),
             Command(k("cancel"), JobRequest, cancel),
