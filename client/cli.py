@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import sys
 import time
 from contextlib import contextmanager
@@ -61,6 +62,8 @@ ConnectOpt = Annotated[
     typer.Option("--connect", "-e", help="zenoh endpoint of the services (repeatable)."),
 ]
 SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key expressions.")]
+CLI_ID = f"cli-{os.getpid()}"
+"""This process's client id: its motions, watchdog and dead-man token are its own."""
 DEFAULT_CONNECT = ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]  # robot and guidance services
 
 
@@ -175,7 +178,7 @@ def frame(
             reply = call(
                 session,
                 Keys(system).guidance_cmd("frame"),
-                EmptyRequest(client="cli"),
+                EmptyRequest(client=CLI_ID),
                 FrameReply,
                 5.0,
             )
@@ -208,7 +211,12 @@ def frame(
 def _client(connect: list[str] | None, system: str, timeout_s: float = 5.0):  # type: ignore[no-untyped-def]
     settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
     with open_session(settings) as session:
-        yield RobotClient(session, system=system, client_id="cli", timeout_s=timeout_s)
+        client = RobotClient(session, system=system, client_id=CLI_ID, timeout_s=timeout_s)
+        token = client.declare_presence()  # the dead-man: our motions stop if we vanish
+        try:
+            yield client
+        finally:
+            token.undeclare()
 
 
 def _fail(exc: TrusbotError) -> None:
@@ -341,7 +349,6 @@ def robot_move(
         typer.Option("--joints", help="RY RX RZ (degrees) D (mm)."),
     ],
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits, (0, 1].")] = 1.0,
-    no_wait: Annotated[bool, typer.Option("--no-wait", help="Return once started.")] = False,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
@@ -352,9 +359,9 @@ def robot_move(
         with _client(connect, system) as c:
             r = c.move_joints(q, speed_scale=speed)
             assert r.move_id is not None
-            console.print(f"move {r.move_id} started, {r.duration_s:.2f} s")
-            if not no_wait:
-                _follow(c, r.move_id)
+            console.print(f"move {r.move_id} started, {r.duration_s:.2f} s (Ctrl-C or losing "
+                          "this terminal stops the robot)")
+            _follow(c, r.move_id)
     except TrusbotError as exc:
         _fail(exc)
 
@@ -476,6 +483,8 @@ def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
     keys = Keys(system)
     settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
     with open_session(settings) as session:
+        # the dead-man: while we follow the job it runs only as long as we are alive
+        token = RobotClient(session, system=system, client_id=CLI_ID).declare_presence()
         try:
             while True:
                 st = call(
@@ -494,6 +503,8 @@ def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
             console.print("\ncancelling (the robot stops)")
             call(session, keys.guidance_cmd("cancel"), JobRequest(job_id=job_id), JobReply, 5.0)
             raise typer.Exit(130) from None
+        finally:
+            token.undeclare()
 
 
 def _print_job_end(st: Any) -> None:
@@ -576,7 +587,7 @@ def calibrate_probe_cmd(
     from protocol.messages import CalibrateProbeRequest, JobReply
 
     req = CalibrateProbeRequest(
-        client="cli",
+        client=CLI_ID,
         n_poses=poses,
         depth_mm=depth,
         second_depth_mm=second_depth or None,
@@ -636,7 +647,7 @@ def scan(
     """Robotic 3-D scan reconstructed in the robot frame and saved as NRRD (3D Slicer)."""
     from protocol.messages import ScanRequest
 
-    req = ScanRequest(client="cli", kind=kind.value, start=start, stop=stop, step=step,
+    req = ScanRequest(client=CLI_ID, kind=kind.value, start=start, stop=stop, step=step,
                       spacing_mm=spacing, method=method, name=name)  # type: ignore[arg-type]
     res = _run_job(connect, system, "scan", req, no_wait)
     if res:
@@ -657,7 +668,7 @@ def calibrate_needle_cmd(
     """Scan the implanted stylet segment and calibrate the needle guide (g, q in P)."""
     from protocol.messages import CalibrateNeedleRequest
 
-    req = CalibrateNeedleRequest(client="cli", sweep_deg=sweep, step_deg=step,
+    req = CalibrateNeedleRequest(client=CLI_ID, sweep_deg=sweep, step_deg=step,
                                  needle_length_mm=needle_length)
     res = _run_job(connect, system, "calibrate_needle", req, no_wait)
     if res:
@@ -685,7 +696,7 @@ def target(
     if point is not None and len(point) != 3:
         err_console.print("error: give X Y Z (3 numbers, mm)")
         raise typer.Exit(2)
-    req = TargetRequest(client="cli", target_R_mm=point, volume=volume,
+    req = TargetRequest(client=CLI_ID, target_R_mm=point, volume=volume,
                         voxel=list(voxel) if voxel else None, needle_length_mm=needle_length,
                         mode="tip" if tip else "line", move=not dry_run)
     res = _run_job(connect, system, "target", req, False)
@@ -738,7 +749,7 @@ def validate(
     if not sim:
         err_console.print("error: validation needs the simulated world's ground truth: --sim")
         raise typer.Exit(2)
-    req = ValidateRequest(client="cli", report_dir=str(report.resolve()),
+    req = ValidateRequest(client=CLI_ID, report_dir=str(report.resolve()),
                           experiments=experiment or ["string_grid", "reversed", "direct"])  # type: ignore[arg-type]
     res = _run_job(connect, system, "validate", req, False)
     if res:
@@ -757,7 +768,7 @@ def jobs(
 
     try:
         r = _guidance_call(
-            connect, system, "jobs", JobRequest(client="cli", job_id=job_id), JobsReply
+            connect, system, "jobs", JobRequest(client=CLI_ID, job_id=job_id), JobsReply
         )
     except TrusbotError as exc:
         _fail(exc)
@@ -781,7 +792,7 @@ def cancel(
 
     try:
         r = _guidance_call(
-            connect, system, "cancel", JobRequest(client="cli", job_id=job_id), JobReply
+            connect, system, "cancel", JobRequest(client=CLI_ID, job_id=job_id), JobReply
         )
     except TrusbotError as exc:
         _fail(exc)
@@ -794,7 +805,7 @@ def _calibration(
 ) -> Any:
     from protocol.messages import CalibrationReply, CalibrationRequest
 
-    req = CalibrationRequest(client="cli", action=action, kind=kind, id=cal_id)  # type: ignore[arg-type]
+    req = CalibrationRequest(client=CLI_ID, action=action, kind=kind, id=cal_id)  # type: ignore[arg-type]
     try:
         return _guidance_call(connect, system, "calibration", req, CalibrationReply)
     except TrusbotError as exc:

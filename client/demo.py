@@ -119,6 +119,7 @@ def run_demo(config: RobotConfig) -> int:
     )
     with open_session(settings) as session:
         c = RobotClient(session, system=config.system.name, client_id="demo")
+        _presence = c.declare_presence()  # the dead-man: motions and jobs stop if we vanish
         try:
             deadline = time.monotonic() + 10.0
             while c.state().mode is RobotMode.STARTING:

@@ -79,6 +79,12 @@ class RobotClient:
         self.client_id = client_id
         self.timeout_s = timeout_s
 
+    def declare_presence(self) -> zenoh.LivelinessToken:
+        """Declare ``alive/<client_id>``: from then on the robot service stops any motion this
+        client commands as soon as the token disappears (process crash, network lost: within
+        the zenoh lease). Keep the returned token; ``undeclare()`` it when done."""
+        return self.session.liveliness().declare_token(self.keys.alive(self.client_id))
+
     def _cmd(self, name: str, request: Request, timeout_s: float | None = None) -> CommandReply:
         return call(
             self.session,

@@ -229,3 +229,52 @@ def test_events_published_for_commands(svc: ServiceRig) -> None:
     )
     sub.undeclare()
     assert any(e["kind"] == "command" and "enable" in str(e["message"]) for e in events)
+
+
+def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig) -> None:
+    """The commanding workstation process is SIGKILLed during a move: its liveliness token
+    vanishes with its TCP link and the robot quick-stops and latches STOPPED. Bound asserted:
+    1 s (the kernel closes the socket at once; zenoh's lease, 10 s by default, covers a
+    pulled cable instead)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tests.deadman_client", f"tcp/127.0.0.1:{ready.port}"],
+        cwd=root, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "READY"
+        wait_for(lambda: ready.client.state().mode is RobotMode.MOVING, what="moving")
+        time.sleep(0.5)
+        t_kill = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        wait_for(lambda: ready.client.state().mode is RobotMode.STOPPED, timeout_s=3.0,
+                 what="dead-man stop")
+        latency = time.monotonic() - t_kill
+    finally:
+        proc.kill()
+        proc.wait()
+    assert latency < 1.0
+    st = ready.client.state()
+    assert st.last_motion is not None and st.last_motion["result"] == "stopped"
+    for name in ("ry", "rx", "rz", "d"):
+        wait_for(lambda n=name: ready.world.truth(n).state.name != "OPERATION_ENABLED",
+                 timeout_s=2.0, what=f"{name} stopped")
+
+
+def test_other_clients_leaving_do_not_stop_the_motion(ready: ServiceRig) -> None:
+    settings = ZenohSettings(connect=[f"tcp/127.0.0.1:{ready.port}"])
+    with open_session(settings) as other:
+        viewer = RobotClient(other, client_id="viewer")
+        token = viewer.declare_presence()
+        r = ready.client.move_joints([0.1, 0.0, 0.0, 20.0])
+        assert r.move_id is not None
+        time.sleep(0.2)
+        token.undeclare()
+    st = ready.client.wait_motion(r.move_id)
+    assert st.last_motion is not None and st.last_motion["result"] == "done"

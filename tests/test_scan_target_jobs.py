@@ -190,3 +190,35 @@ def test_target_voxel_outside_volume_refused(rig: StackRig) -> None:
              TargetRequest(volume="nope", voxel=[1, 2, 3]), JobReply, 5.0)
     with pytest.raises(OutOfLimitsError.__mro__[1]):
         call(rig.session, K.guidance_cmd("target"), TargetRequest(), JobReply, 5.0)
+
+
+def test_job_deadman_cancels_when_the_starter_dies(rig: StackRig) -> None:
+    """The workstation that started a scan is SIGKILLed: the job is cancelled and the robot
+    stopped (bound asserted 2 s: the link closes at once; the poll below is 0.3 s)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    _true_probe_calibration(rig)
+    endpoints = rig.config.zenoh.listen + rig.config.guidance.zenoh.listen
+    proc = subprocess.Popen([sys.executable, "-m", "tests.deadman_job_client", *endpoints],
+                            cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout is not None
+        word, job_id = proc.stdout.readline().split()
+        assert word == "READY"
+        wait_for(lambda: call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id),
+                              JobsReply, 5.0).jobs[0].progress.stage == "acquire",
+                 timeout_s=20.0, what="scan acquiring")
+        t_kill = time.monotonic()
+        os.kill(proc.pid, signal.SIGKILL)
+        st = _wait(rig, job_id, 10.0)
+        latency = time.monotonic() - t_kill
+    finally:
+        proc.kill()
+        proc.wait()
+    assert st.progress.state is JobState.CANCELLED
+    assert rig.robot.state().mode is RobotMode.STOPPED
+    assert latency < 2.0

@@ -27,6 +27,7 @@ class JobCancelledError(Exception):
 class Job:
     id: str
     kind: str
+    client: str = "anonymous"
     cancel: threading.Event = field(default_factory=threading.Event)
     state: JobState = JobState.RUNNING
     fraction: float = 0.0
@@ -90,7 +91,16 @@ class JobRunner:
         with self._lock:
             return next((j for j in self._jobs.values() if j.state is JobState.RUNNING), None)
 
-    def start(self, kind: str, fn: JobFn) -> Job:
+    def starter_gone(self, client: str) -> Job | None:
+        """The dead-man for jobs: the running job's starter vanished: cancel it (the robot
+        stops first)."""
+        job = self.running()
+        if job is None or job.client != client:
+            return None
+        log.warning("job %s: its starter %s vanished; cancelling", job.id, client)
+        return self.cancel(job.id)
+
+    def start(self, kind: str, fn: JobFn, client: str = "anonymous") -> Job:
         with self._lock:
             busy = next((j for j in self._jobs.values() if j.state is JobState.RUNNING), None)
             if busy is not None:
@@ -98,7 +108,7 @@ class JobRunner:
                     f"job {busy.id} ({busy.kind}) is running; cancel it or wait",
                     {"job_id": busy.id},
                 )
-            job = Job(id=f"{kind}-{secrets.token_hex(4)}", kind=kind)
+            job = Job(id=f"{kind}-{secrets.token_hex(4)}", kind=kind, client=client)
             self._jobs[job.id] = job
             self._order.append(job.id)
             if len(self._order) > 50:

@@ -109,6 +109,18 @@ class GuidanceService:
         server.add_catch_all(prefix + "/**", {c.key for c in self._commands()})
         token = session.liveliness().declare_token(self.keys.alive("guidance"))
         self._stack.callback(token.undeclare)
+        # The dead-man for jobs: a job runs only while its starter's alive/<client> token (if
+        # it declared one) exists; the cancel (and its robot stop) runs on its own thread.
+        alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                who = str(sample.key_expr)[len(alive_prefix):]
+                threading.Thread(target=self.jobs.starter_gone, args=(who,),
+                                 name="job-dead-man", daemon=True).start()
+
+        alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)
+        self._stack.callback(alive_sub.undeclare)
         log.info(
             "guidance service up: grabber %s, zenoh listen %s connect %s",
             grabber.source,
@@ -188,7 +200,7 @@ class GuidanceService:
                 self.current_depth,
                 lambda result, prov: self.store.save("probe", result, prov),
             )
-            started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r))
+            started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def jobs(r: JobRequest) -> JobsReply:
@@ -224,19 +236,22 @@ class GuidanceService:
         def scan(r: ScanRequest) -> JobReply:
             gj = scan_jobs()
             slice_calibration(self.store, self.current_depth())  # refuse at once, not in a job
-            return JobReply(job=self.jobs.start("scan", lambda ctx: gj.scan(ctx, r)).status())
+            job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r), r.client)
+            return JobReply(job=job.status())
 
         def calibrate_needle(r: CalibrateNeedleRequest) -> JobReply:
             gj = scan_jobs()
             slice_calibration(self.store, self.current_depth())
-            started = self.jobs.start("calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r))
+            started = self.jobs.start(
+                "calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def target(r: TargetRequest) -> JobReply:
             gj = scan_jobs()
             gj.target_point(r)  # bad targets are refused here, with the field named
             gj.active_guide()
-            return JobReply(job=self.jobs.start("target", lambda ctx: gj.target(ctx, r)).status())
+            job = self.jobs.start("target", lambda ctx: gj.target(ctx, r), r.client)
+            return JobReply(job=job.status())
 
         def validate(r: ValidateRequest) -> JobReply:
             if self.sim_world is None:
@@ -247,7 +262,7 @@ class GuidanceService:
             gj.active_guide()
             world = self.sim_world
             started = self.jobs.start(
-                "validate", lambda ctx: run_validation(ctx, gj, self.store, world, r))
+                "validate", lambda ctx: run_validation(ctx, gj, self.store, world, r), r.client)
             return JobReply(job=started.status())
 
         def sim_scene(r: SimSceneRequest) -> JobsReply:

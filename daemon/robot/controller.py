@@ -525,6 +525,19 @@ class RobotController:
     _powered_since: float = 0.0
 
     # ================================================================= commands
+    def client_gone(self, client: str) -> bool:
+        """The dead-man: the liveliness token of ``client`` disappeared (crash, cable pulled).
+        If it commands the current motion, every drive quick-stops and STOPPED latches.
+        Returns whether a motion was stopped."""
+        with self._lock:
+            m = self._motion
+            if m is None or m.client != client:
+                return False
+        self.events.emit("rejection", f"commander {client} vanished during {m.kind} "
+                         f"{m.move_id}: stopping", client=client, move_id=m.move_id)
+        self.stop(f"dead-man ({client} gone)")
+        return True
+
     def touch(self, client: str) -> None:
         """Any request from the commanding client renews its motion watchdog (safety 6)."""
         with self._lock:

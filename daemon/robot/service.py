@@ -95,6 +95,19 @@ class RobotService:
         self._stack.callback(self._stop.set)
         token = session.liveliness().declare_token(self.keys.alive("robot"))
         self._stack.callback(token.undeclare)
+        # The dead-man: clients that declare alive/<client id> keep their motions alive only
+        # while that token exists. The callback hands the stop to a thread (no zenoh call from
+        # a zenoh callback: stop() itself publishes nothing, the event sink does it later).
+        alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                who = str(sample.key_expr)[len(alive_prefix):]
+                threading.Thread(target=ctrl.client_gone, args=(who,), name="dead-man",
+                                 daemon=True).start()
+
+        alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)
+        self._stack.callback(alive_sub.undeclare)
         log.info(
             "robot service up: system %s, %d joints, zenoh listen %s connect %s",
             cfg.system.name,
