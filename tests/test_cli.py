@@ -1,0 +1,81 @@
+"""The command line against a running robot service (real zenoh on loopback): what a user types
+in a second terminal, in degrees and millimetres."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from client.cli import app
+from protocol.messages import RobotMode
+from tests.robot_rig import wait_for
+from tests.test_robot_service import ServiceRig
+
+
+@pytest.fixture
+def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
+    rig = ServiceRig(channel, tmp_path)
+    try:
+        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
+        yield rig
+    finally:
+        rig.close()
+
+
+def _run(svc: ServiceRig, *args: str) -> tuple[int, str]:
+    res = CliRunner().invoke(app, [*args, "--connect", f"tcp/127.0.0.1:{svc.port}"])
+    return res.exit_code, res.output
+
+
+def test_status_enable_home_move_stop_clear(svc: ServiceRig) -> None:
+    code, out = _run(svc, "robot", "status")
+    assert code == 0 and "disabled" in out and "ry" in out and "not homed" in out
+    assert _run(svc, "robot", "enable")[0] == 0
+    code, out = _run(svc, "robot", "home")
+    assert code == 0, out
+    code, out = _run(svc, "robot", "move", "--joints", "5", "-3", "10", "12.5")
+    assert code == 0, out
+    assert "reached" in out
+    q = svc.world.true_joints()
+    tol = svc.config.loop.position_tolerance
+    assert abs(math.degrees(q[0]) - 5) <= tol and abs(math.degrees(q[2]) - 10) <= tol
+    assert abs(q[3] - 12.5) <= tol
+    code, out = _run(svc, "robot", "stop")
+    assert code == 0 and "stopped" in out
+    code, out = _run(svc, "robot", "move", "--joints", "0", "0", "0", "0")
+    assert code == 1 and "wrong_state" in out
+    assert _run(svc, "robot", "clear-fault")[0] == 0
+
+
+def test_refusals_are_readable_errors(svc: ServiceRig) -> None:
+    assert _run(svc, "robot", "enable")[0] == 0
+    code, out = _run(svc, "robot", "move", "--joints", "0", "0", "0", "0")
+    assert code == 1 and "homed" in out and "Traceback" not in out
+    assert _run(svc, "robot", "home")[0] == 0
+    code, out = _run(svc, "robot", "move", "--joints", "0", "50", "0", "0")
+    assert code == 1 and "out_of_limits" in out and "rx" in out
+    code, out = _run(svc, "robot", "interlock", "--needle-inserted", "on")
+    assert code == 0 and "ON" in out
+    code, out = _run(svc, "robot", "move", "--joints", "1", "0", "0", "0")
+    assert code == 1 and "interlock" in out
+
+
+def test_no_service_is_a_clear_error(tmp_path: Path) -> None:
+    from tests.conftest import free_port
+
+    res = CliRunner().invoke(app, ["robot", "status", "--connect",
+                                   f"tcp/127.0.0.1:{free_port()}"])
+    assert res.exit_code == 1 and "not_running" in res.output
+
+
+def test_bad_config_names_the_field(tmp_path: Path) -> None:
+    from daemon.config import default_sim_text
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(default_sim_text().replace("rate_hz = 100", "rate_hz = -1"))
+    res = CliRunner().invoke(app, ["robotd", "--config", str(cfg)])
+    assert res.exit_code == 2 and "loop.rate_hz" in res.output
