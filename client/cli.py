@@ -884,6 +884,42 @@ def calib_probe_offline(
     console.print(f"wrote {out}")
 
 
+audit_app = typer.Typer(help="The robot service's append-only audit log.", no_args_is_help=True)
+app.add_typer(audit_app, name="audit")
+
+
+@audit_app.command("tail")
+def audit_tail(
+    path: Annotated[Path, typer.Option("--path", help="Audit log (JSONL).")] = Path(
+        "var/audit/robot.jsonl"),
+    lines: Annotated[int, typer.Option("-n", min=1)] = 20,
+    follow: Annotated[bool, typer.Option("--follow", "-f")] = False,
+) -> None:
+    """The last audit records: time, kind, who (the client id behind the command), message."""
+    import datetime
+    import json
+
+    def show(rec: dict[str, Any]) -> None:
+        t = datetime.datetime.fromtimestamp(rec["wall_time"]).isoformat(timespec="milliseconds")
+        who = rec.get("details", {}).get("client") or "-"
+        console.print(f"{t} #{rec['seq']:<6} {rec['kind']:9s} {who:12s} {rec['message']}",
+                      markup=False, highlight=False)
+
+    if not path.exists():
+        err_console.print(f"error: no audit log at {path}")
+        raise typer.Exit(2)
+    with path.open() as f:
+        tail = f.readlines()[-lines:]
+        for line in tail:
+            show(json.loads(line))
+        while follow:
+            line = f.readline()
+            if line:
+                show(json.loads(line))
+            else:
+                time.sleep(0.2)
+
+
 # ------------------------------------------------------------------------- simulators
 @sim_app.command("drive")
 def sim_drive(

@@ -79,3 +79,11 @@ def test_bad_config_names_the_field(tmp_path: Path) -> None:
     cfg.write_text(default_sim_text().replace("rate_hz = 100", "rate_hz = -1"))
     res = CliRunner().invoke(app, ["robotd", "--config", str(cfg)])
     assert res.exit_code == 2 and "loop.rate_hz" in res.output
+
+
+def test_audit_tail_shows_who_did_what(svc: ServiceRig) -> None:
+    assert _run(svc, "robot", "enable")[0] == 0
+    res = CliRunner().invoke(app, ["audit", "tail", "--path", str(svc.config.audit.path),
+                                   "-n", "50"])
+    assert res.exit_code == 0
+    assert any("enable by cli-" in line and "command" in line for line in res.output.splitlines())
