@@ -302,32 +302,29 @@ def _follow(c: RobotClient, move_id: int) -> None:
     )
 
 
+def _show(connect: list[str] | None, system: str, fn: Any) -> None:
+    """Run one robot command and print the state it returns (errors as one readable line)."""
+    try:
+        with _client(connect, system) as c:
+            print_state(fn(c))
+    except TrusbotError as exc:
+        _fail(exc)
+
+
 @robot_app.command("status")
 def robot_status(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
     """Joints, drive states, faults and interlocks."""
-    try:
-        with _client(connect, system) as c:
-            print_state(c.state())
-    except TrusbotError as exc:
-        _fail(exc)
+    _show(connect, system, lambda c: c.state())
 
 
 @robot_app.command("enable")
 def robot_enable(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
-    try:
-        with _client(connect, system) as c:
-            print_state(c.enable().state)
-    except TrusbotError as exc:
-        _fail(exc)
+    _show(connect, system, lambda c: c.enable().state)
 
 
 @robot_app.command("disable")
 def robot_disable(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
-    try:
-        with _client(connect, system) as c:
-            print_state(c.disable().state)
-    except TrusbotError as exc:
-        _fail(exc)
+    _show(connect, system, lambda c: c.disable().state)
 
 
 @robot_app.command("home")
@@ -369,20 +366,12 @@ def robot_move(
 @robot_app.command("stop")
 def robot_stop(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
     """Quick-stop every drive; latched until clear-fault."""
-    try:
-        with _client(connect, system) as c:
-            print_state(c.stop().state)
-    except TrusbotError as exc:
-        _fail(exc)
+    _show(connect, system, lambda c: c.stop().state)
 
 
 @robot_app.command("clear-fault")
 def robot_clear_fault(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
-    try:
-        with _client(connect, system) as c:
-            print_state(c.clear_fault().state)
-    except TrusbotError as exc:
-        _fail(exc)
+    _show(connect, system, lambda c: c.clear_fault().state)
 
 
 class OnOff(StrEnum):
