@@ -89,6 +89,14 @@ def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
     )
     assert reply.active["probe"] == st.result["calibration_id"]
     assert [c["id"] for c in reply.calibrations] == [st.result["calibration_id"]]
+    # the offline solver on the job's own observations (OBS.json) gives the same result
+    doc = rig.guidance.store.load("probe", st.result["calibration_id"])
+    offline = solve_observations(
+        ProbeObservations.model_validate(doc["provenance"]["observations"])
+    )
+    dt2, dr2 = pose_difference(np.asarray(offline["T_P_I"]), np.asarray(cal["T_P_I"]))
+    assert dt2 < 1e-6 and dr2 < 1e-9
+    assert np.allclose(offline["isocenter_px"], cal["isocenter_px"], atol=1e-6)
     # the robot went back where it started and is still enabled
     state = rig.robot.state()
     assert state.mode is RobotMode.ENABLED

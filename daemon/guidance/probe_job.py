@@ -317,8 +317,29 @@ class ProbeCalibrationJob:
             "grabber": self.config.guidance.grabber.backend,
             "plan_condition": plan.predicted_condition,
         }
+        obs_doc = observations_document(obs, scales, cad, O_known=None if second is not None
+                                        else cad.isocenter_px)
+        provenance["observations"] = obs_doc  # OBS.json: `trusbot calib probe` reproduces it
         cal_id = self.save(result, provenance)
         return {"calibration_id": cal_id, "calibration": result, "provenance": provenance}
+
+
+def observations_document(obs: Sequence[LineObservation], scales: dict[float, Scales],
+                          cad: ProbeCadSettings,
+                          O_known: tuple[float, float] | None) -> dict[str, Any]:
+    """The OBS.json of an online calibration (the measured T_R_P and the detected lines), so
+    the offline solver reproduces the stored result exactly."""
+    doc = ProbeObservations(
+        observations=[ObservationRecord(
+            T_R_P=np.asarray(o.T_R_P).tolist(),
+            line=LineRecord(point_px=list(map(float, o.point_px)),
+                            direction_px=list(map(float, o.direction_px))),
+            depth_mm=float(o.depth_mm)) for o in obs],
+        scales_mm_per_px={f"{D:g}": [s.sx_mm_per_px, s.sy_mm_per_px] for D, s in scales.items()},
+        isocenter_px=None if O_known is None else [float(O_known[0]), float(O_known[1])],
+        cad=cad,
+    )
+    return doc.model_dump(mode="json")
 
 
 def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str, Any]:
