@@ -36,6 +36,8 @@ from calib.probe import (
     calibrate_probe,
     calibrate_sequential,
     plan_poses,
+    pose_from_Xx,
+    refine_jointly,
     scales_from_scale_bars,
 )
 from calib.scale import detect_scale
@@ -99,9 +101,9 @@ def main() -> None:
     kin = TrusKinematics()
     lim = JointLimits.from_deg_mm((-25, 25), (-25, 25), (-30, 30), (0, 30))
     res: dict[str, list[dict[str, float]]] = {"sequential": [], "refined": [],
-                                              "refined_free_scales": []}
+                                              "refined_free_scales": [], "naive_global": []}
     times: dict[str, list[float]] = {"sequential": [], "refined": [], "refined_free_scales": [],
-                                     "plan": []}
+                                     "naive_global": [], "plan": []}
     conds, sd_rot, sd_off, misses = [], [], [], 0
     refused: dict[str, list[list[str]]] = {"refined": [], "refined_free_scales": []}
     for trial in range(args.trials):
@@ -129,6 +131,16 @@ def main() -> None:
         seq = calibrate_sequential(obs, scales, X0)
         times["sequential"].append(time.perf_counter() - t0)
         res["sequential"].append(errors(seq.T_P_I, seq.O_px, seq.scales))
+        # (c) the naive global least-squares fit: all parameters at once from the CAD guess
+        # (and the nominal plane), plain loss, no sequential seed, no outlier handling
+        t0 = time.perf_counter()
+        try:
+            nv = refine_jointly(obs, X0, T_CAD[:3, 3], N_R, D_R, (360.0, 45.0), scales,
+                                loss="linear", trim_outliers=False, max_stages=1)
+            times["naive_global"].append(time.perf_counter() - t0)
+            res["naive_global"].append(errors(pose_from_Xx(nv.X, nv.x_mm), nv.O_px, nv.scales))
+        except UnobservableError as exc:
+            refused.setdefault("naive_global", []).append(list(exc.parameters))
         for key, free in (("refined", False), ("refined_free_scales", True)):
             t0 = time.perf_counter()
             try:
