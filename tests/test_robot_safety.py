@@ -410,3 +410,16 @@ def test_14_malformed_heartbeat_faults(homed: Rig) -> None:
 def test_bad_vector_length_refused(homed: Rig) -> None:
     with pytest.raises(InvalidArgumentError, match="needs 4 values"):
         homed.c.move_joints("test", [0.0, 0.0, 0.0], 1.0, 2.0)
+
+
+def test_14_impossible_statusword_faults_and_recovery_stays_typed(homed: Rig) -> None:
+    # statusword 0x1F57 matches no CiA 402 state: a drive (or the bus) talking nonsense
+    homed.recorder.send(0x180 + homed.node("ry"), struct.pack("<Hib", 0x1F57, 0, 8))
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    time.sleep(0.2)  # the real drive's next TPDOs overwrite the garbage
+    try:
+        homed.c.clear_fault("test")
+    except FaultError:
+        pass  # refused with the protocol's code is fine; anything else is not
+    assert homed.c.mode in (RobotMode.DISABLED, RobotMode.FAULT)
+    assert homed.c.mode is not RobotMode.STARTING

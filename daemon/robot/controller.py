@@ -588,7 +588,7 @@ class RobotController:
             timeout = self.config.drive.enable_timeout_s
             for ax in self.axes:
                 ax.drive.transition_to(State.OPERATION_ENABLED, timeout_s=timeout)
-        except (DriverError, TransitionRefusedError) as exc:
+        except (DriverError, ValueError) as exc:  # ValueError: also an impossible statusword
             for ax in self.axes:
                 ax.drive.command(int(Controlword.DISABLE_VOLTAGE))
             with self._lock:
@@ -635,7 +635,7 @@ class RobotController:
                 if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                     ax.drive.fault_reset()
                 ax.drive.transition_to(State.SWITCH_ON_DISABLED, timeout_s=1.0)
-        except (DriverError, TransitionRefusedError) as exc:
+        except (DriverError, ValueError) as exc:  # ValueError: also an impossible statusword
             raise FaultError(f"cannot clear: {exc}") from None
         with self._lock:
             self._faults.clear()
