@@ -4,6 +4,7 @@ simulators' ground truth."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
 import time
@@ -417,9 +418,7 @@ def test_14_impossible_statusword_faults_and_recovery_stays_typed(homed: Rig) ->
     homed.recorder.send(0x180 + homed.node("ry"), struct.pack("<Hib", 0x1F57, 0, 8))
     wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
     time.sleep(0.2)  # the real drive's next TPDOs overwrite the garbage
-    try:
+    with contextlib.suppress(FaultError):  # refused with the protocol's code is fine
         homed.c.clear_fault("test")
-    except FaultError:
-        pass  # refused with the protocol's code is fine; anything else is not
     assert homed.c.mode in (RobotMode.DISABLED, RobotMode.FAULT)
     assert homed.c.mode is not RobotMode.STARTING
