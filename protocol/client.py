@@ -16,7 +16,7 @@ from typing import TypeVar
 import zenoh
 from pydantic import BaseModel
 
-from protocol.codec import decode, encode, encoding_of
+from protocol.codec import MAX_REPLY_BYTES, decode, encode, encoding_of
 from protocol.errors import ErrorCode, InternalError, NotRunningError, TrusbotError, error_for
 from protocol.keys import Keys
 from protocol.messages import (
@@ -48,10 +48,10 @@ def call(
     )
     for reply in replies:
         if reply.ok is not None:
-            return decode(reply.ok.payload.to_bytes(), reply_model)
+            return decode(reply.ok.payload.to_bytes(), reply_model, MAX_REPLY_BYTES)
         if reply.err is not None:
             try:
-                body = decode(reply.err.payload.to_bytes(), ErrorReply)
+                body = decode(reply.err.payload.to_bytes(), ErrorReply, MAX_REPLY_BYTES)
             except TrusbotError:
                 raise InternalError(
                     f"unreadable error reply from {key}: {reply.err.payload.to_bytes()[:200]!r}"

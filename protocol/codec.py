@@ -10,7 +10,12 @@ from protocol.errors import InvalidArgumentError
 
 M = TypeVar("M", bound=BaseModel)
 
-MAX_PAYLOAD_BYTES = 1 << 20
+MAX_PAYLOAD_BYTES = 64 << 10
+"""Largest request a service parses. No command needs more than a few hundred bytes, and
+parsing a megabyte of hostile JSON holds the GIL long enough (~0.3 s here) to starve a control
+loop in the same process: such payloads are refused unread."""
+MAX_REPLY_BYTES = 64 << 20
+"""Largest reply a client parses (job results carry calibrations and their observations)."""
 
 
 def encoding_of(model: type[BaseModel] | BaseModel) -> str:
@@ -31,16 +36,16 @@ def _describe(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def decode(payload: bytes | None, model: type[M]) -> M:
+def decode(payload: bytes | None, model: type[M], max_bytes: int = MAX_PAYLOAD_BYTES) -> M:
     """Parse ``payload`` into ``model`` or raise InvalidArgumentError naming the bad field.
 
     An empty payload is read as ``{}`` so that commands without arguments need none.
     """
     raw = payload or b"{}"
-    if len(raw) > MAX_PAYLOAD_BYTES:
+    if len(raw) > max_bytes:
         raise InvalidArgumentError(
-            f"payload of {len(raw)} bytes exceeds the limit of {MAX_PAYLOAD_BYTES} bytes",
-            {"field": "<body>", "limit": MAX_PAYLOAD_BYTES},
+            f"payload of {len(raw)} bytes exceeds the limit of {max_bytes} bytes",
+            {"field": "<body>", "limit": max_bytes},
         )
     try:
         return model.model_validate_json(raw)
