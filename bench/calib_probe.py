@@ -84,6 +84,44 @@ def errors(T_P_I: NDArray[np.float64], O_px: NDArray[np.float64], scales: dict[f
             "image_rms_mm": float(np.sqrt(np.mean(np.sum(diff**2, axis=0))))}
 
 
+def crb_image_rms(cal: Any) -> float:
+    """The RMS (mm) over the image grid of the mapped points' error that the refinement's own
+    covariance predicts: Σ = σ²(JᵀJ)⁻¹ (the Gauss-Newton Cramér-Rao bound at the solution for
+    Gaussian residuals) propagated to P_p = X·exp(δ)·[s_x (u − O_u), s_y (v − O_v), 0] + x by
+    central differences. Only rotation, offset and isocenter move image points; the plane
+    parameters do not."""
+    from scipy.spatial.transform import Rotation
+
+    names = list(cal.parameter_names)
+    cov = np.asarray(cal.covariance)
+    T = np.asarray(cal.T_P_I)
+    s = cal.scales[60.0]
+    g = _grid_I()
+    uv = np.stack([g[:, 0] / s.sx_mm_per_px + cal.O_px[0],
+                   g[:, 1] / s.sy_mm_per_px + cal.O_px[1]], axis=1)
+
+    def points(theta: dict[str, float]) -> NDArray[np.float64]:
+        d = np.array([theta.get(f"rot_{a}_I", 0.0) for a in "xyz"])
+        X = T[:3, :3] @ Rotation.from_rotvec(d).as_matrix()
+        x = T[:3, 3] + np.array([theta.get(f"x_P_{a}", 0.0) for a in "xyz"])
+        O_u = cal.O_px[0] + theta.get("O_u", 0.0)
+        O_v = cal.O_px[1] + theta.get("O_v", 0.0)
+        p_I = np.stack([(uv[:, 0] - O_u) * s.sx_mm_per_px, (uv[:, 1] - O_v) * s.sy_mm_per_px,
+                        np.zeros(len(uv))], axis=1)
+        return np.asarray(p_I @ X.T + x)
+
+    movers = [n for n in names if n.startswith(("rot_", "x_P_", "O_"))]
+    J = []
+    for n in movers:
+        h = 1e-6
+        J.append((points({n: h}) - points({n: -h})) / (2 * h))
+    Jm = np.stack(J, axis=-1)  # (points, 3, k)
+    idx = [names.index(n) for n in movers]
+    C = cov[np.ix_(idx, idx)]
+    per_point = np.einsum("pak,kl,pal->p", Jm, C, Jm)  # trace of each point's covariance
+    return float(np.sqrt(np.mean(per_point)))
+
+
 def summary(rows: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     out = {}
     for k in rows[0]:
@@ -105,6 +143,7 @@ def main() -> None:
     times: dict[str, list[float]] = {"sequential": [], "refined": [], "refined_free_scales": [],
                                      "naive_global": [], "plan": []}
     conds, sd_rot, sd_off, misses = [], [], [], 0
+    crb: list[float] = []
     refused: dict[str, list[list[str]]] = {"refined": [], "refined_free_scales": []}
     for trial in range(args.trials):
         t0 = time.perf_counter()
@@ -151,6 +190,7 @@ def main() -> None:
             times[key].append(time.perf_counter() - t0)
             res[key].append(errors(cal.T_P_I, cal.O_px, cal.scales))
             if not free:
+                crb.append(crb_image_rms(cal))
                 sd_rot.append(max(cal.std_devs[f"rot_{a}_I_deg"] for a in "xyz"))
                 sd_off.append(float(np.sqrt(sum(cal.std_devs[f"x_P_{a}"] ** 2 for a in "xyz"))))
     out: dict[str, Any] = {
@@ -160,6 +200,15 @@ def main() -> None:
         "errors": {k: summary(v) for k, v in res.items()},
         "refined_predicted": {"max_rot_std_deg_median": float(np.median(sd_rot)),
                               "offset_std_mm_median": float(np.median(sd_off))},
+        "refined_image_rms_vs_crb": {
+            "measured_rms_mm": float(np.sqrt(np.mean(
+                [r["image_rms_mm"] ** 2 for r in res["refined"]]))),
+            "crb_rms_mm": float(np.sqrt(np.mean(np.square(crb)))),
+            "ratio": float(np.sqrt(np.mean([r["image_rms_mm"] ** 2 for r in res["refined"]]))
+                           / np.sqrt(np.mean(np.square(crb)))),
+            "goal_ratio": 1.2,
+            "note": "CRB from the refinement's covariance (σ estimated from the residuals)",
+        },
         "planner_condition_median": float(np.median(conds)),
         "solve_time_ms": {k: {"median": 1e3 * float(np.median(v)), "max": 1e3 * float(max(v))}
                           for k, v in times.items()},
