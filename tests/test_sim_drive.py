@@ -423,9 +423,13 @@ def test_csp_follows_setpoints_streamed_with_sync(bench: Bench) -> None:
     # Each TPDO samples the motor at its SYNC; the target sent with that SYNC is applied after
     # it and interpolated over one period, so the motor lags about two periods of motion
     # (2 · 10 ms · 15.7k counts/s ≈ 310 counts at the fastest point).
-    for (_, msg), (_, target) in zip(tpdo1[2:], sent[: len(tpdo1) - 2], strict=False):
+    # Paired by time, not by index: this test's own 100 Hz loop is Python and jitters on a
+    # loaded machine, so "two periods earlier" is taken as one to three periods earlier.
+    for t_rx, msg in tpdo1[3:]:
         _, pos, _ = struct.unpack("<HiB", bytes(msg.data))
-        assert abs(pos - target) < 400
+        window = [tg for t_tx, tg in sent if t_rx - 3.5 * period_s <= t_tx <= t_rx - 0.5 * period_s]
+        assert window, "no setpoint in the lag window"
+        assert min(abs(pos - tg) for tg in window) < 400
     following = [struct.unpack("<ii", bytes(m.data))[1] for _, m in tpdo2]
     assert max(abs(f) for f in following) < 400
     assert wait_until(lambda: abs(drive.truth().position_counts - sent[-1][1]) < 2)
