@@ -3,6 +3,7 @@ and a check that fails any test which leaves a thread running (python-can's conf
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import socket
@@ -67,6 +68,17 @@ def recorder(channel: str) -> Iterator[BusRecorder]:
     rec = BusRecorder(channel)
     yield rec
     rec.close()
+
+
+@pytest.fixture(autouse=True)
+def quiet_garbage_collector() -> Iterator[None]:
+    """Collect, then freeze, what earlier tests left: a full collection over a heap grown by
+    hundreds of tests pauses every thread long enough (>100 ms seen) to look like a lost
+    drive heartbeat or a late SYNC to the real-time parts under test."""
+    gc.collect()
+    gc.freeze()
+    yield
+    gc.unfreeze()
 
 
 @pytest.fixture(autouse=True)

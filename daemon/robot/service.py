@@ -9,6 +9,7 @@ SIGINT/SIGTERM.
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import sys
@@ -108,6 +109,10 @@ class RobotService:
 
         alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)
         self._stack.callback(alive_sub.undeclare)
+        # Long-lived objects out of the collector's way: a full collection over them pauses
+        # every thread, the control loop included (the usual gc.freeze of real-time Python).
+        gc.collect()
+        gc.freeze()
         log.info(
             "robot service up: system %s, %d joints, zenoh listen %s connect %s",
             cfg.system.name,
