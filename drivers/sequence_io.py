@@ -65,6 +65,7 @@ from typing import IO, TYPE_CHECKING, BinaryIO
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drivers.atomic import fsync_dir
 from drivers.errors import DriverError
 
 if TYPE_CHECKING:
@@ -394,19 +395,6 @@ def _check_name(path: str | os.PathLike[str], name: str) -> str:
     return name
 
 
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _place(tmp: Path, final: Path, overwrite: bool) -> None:
     """Move a complete, fsynced temp file into place (no-clobber unless ``overwrite``)."""
     os.chmod(tmp, 0o644)  # mkstemp makes 0600; a recording is meant to be shared
@@ -616,7 +604,7 @@ class SequenceWriter:
             else:
                 self._write_header_file(self._header("LOCAL"), pixels)
                 self._place_header()
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
             return self.path
         finally:
             if not self._pixels.closed:

@@ -44,23 +44,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib.reconstruct import Volume
 from calib.transforms import check_pose, invert_pose
+from drivers.atomic import fsync_dir
 
 __all__ = ["read_volume", "write_volume"]
 
 _PREFIX = "trusbot_"
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _fmt_matrix(T: NDArray[np.float64]) -> str:
@@ -115,7 +103,7 @@ def write_volume(path: str | os.PathLike[str], volume: Volume,
                 raise FileExistsError(
                     f"{final} exists; not overwriting (pass overwrite=True)") from None
             tmp.unlink()
-        _fsync_dir(final.parent)
+        fsync_dir(final.parent)
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from drivers.atomic import fsync_dir
 from protocol.errors import InvalidArgumentError, NotFoundError
 
 KINDS = ("probe", "needle", "handeye")
@@ -40,11 +41,7 @@ def atomic_write_json(path: Path, data: Any) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
+    fsync_dir(path.parent, strict=True)
 
 
 def _check_kind(kind: str) -> str:
