@@ -121,7 +121,7 @@ def stop_latency(rig: Rig, n: int) -> dict[str, Any]:
     c = rig.client
     from_arrival: list[float] = []
     from_send: list[float] = []
-    key = rig.service.keys.robot_cmd("stop")
+    key = rig.service.keys.robot_cmd("stop", c.client_id)
     nodes = {j.node_id for j in rig.config.joints}
     for i in range(n):
         c.move_joints([math.radians(20 * (-1) ** i), 0.1, 0.5 * (-1) ** i, 50.0], watchdog_s=10.0)
@@ -203,7 +203,7 @@ def rpc_ratio(rig: Rig, n: int, gap_s: float = 0.0) -> dict[str, Any]:
     echo = rig.service.session.declare_queryable(
         echo_key, lambda q: q.reply(echo_key, b"{}"), complete=True
     )
-    state_key = rig.service.keys.robot_cmd("state")
+    state_key = rig.service.keys.robot_cmd("state", "bench")
     payload = b'{"client":"bench"}'
     t_state: list[float] = []
     t_echo: list[float] = []

@@ -24,7 +24,7 @@ from daemon.config import ConfigError, RobotConfig, default_sim_config, load_con
 from protocol.client import RobotClient
 from protocol.errors import TrusbotError
 from protocol.messages import RobotState
-from protocol.zenoh_config import ZenohSettings, open_session
+from protocol.zenoh_config import ZenohSettings, open_session, session_user
 
 app = typer.Typer(
     help="trusbot: TRUS robot control and image guidance.",
@@ -62,9 +62,25 @@ ConnectOpt = Annotated[
     typer.Option("--connect", "-e", help="zenoh endpoint of the services (repeatable)."),
 ]
 SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key expressions.")]
-CLI_ID = f"cli-{os.getpid()}"
-"""This process's client id: its motions, watchdog and dead-man token are its own."""
 DEFAULT_CONNECT = ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]  # robot and guidance services
+ZENOH_CONFIG_ENV = "TRUSBOT_ZENOH_CONFIG"
+"""An identity's zenoh config (``trusbot security init``): TLS, user/password, its ACL."""
+
+
+def _settings(connect: list[str] | None) -> ZenohSettings:
+    """The CLI's zenoh session: peer mode to ``connect`` (default: both services on loopback),
+    with the identity's config file when ``$TRUSBOT_ZENOH_CONFIG`` names one."""
+    conf = os.environ.get(ZENOH_CONFIG_ENV)
+    return ZenohSettings(
+        mode="peer",
+        connect=connect or DEFAULT_CONNECT,
+        config_file=Path(conf) if conf else None,
+    )
+
+
+CLI_ID = session_user(_settings(None)) or f"cli-{os.getpid()}"
+"""This process's name in command keys: the identity's user name under access control (the only
+one its ACL allows), else one per process, so its motions, watchdog and dead-man are its own."""
 
 
 def _setup_logging(verbose: bool, quiet: bool = False) -> None:
@@ -145,6 +161,27 @@ def guided(
     raise typer.Exit(_run_guarded(lambda: run_services(cfg, sim=sim, demo=False, robot=False)))
 
 
+@app.command()
+def workstation(
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+    host: Annotated[str, typer.Option(help="Address to serve on (keep it local).")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="HTTP port.", min=1, max=65535)] = 8447,
+    token: Annotated[str | None, typer.Option(
+        help="Operator token (default: a random one, printed in the operator link).")] = None,
+    sim_phantoms: Annotated[bool, typer.Option(
+        "--sim-phantoms", help="Simulator: place the matching phantom before each job.")] = False,
+    max_fps: Annotated[float, typer.Option(help="Most frames/s sent to a browser.")] = 30.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Serve the browser workstation (live image, robot state, calibrate/scan/target, STOP)."""
+    from workstation.server import serve_forever
+
+    _setup_logging(verbose)
+    serve_forever(_settings(connect), system=system, host=host, port=port, token=token,
+                  sim_phantoms=sim_phantoms, max_fps=max_fps)
+
+
 def _run_guarded(fn: Any) -> int:
     """Start-up failures a user can fix (insecure network config, a drive missing) as one
     clear line and exit code 2, not a traceback."""
@@ -172,12 +209,12 @@ def frame(
     from protocol.keys import Keys
     from protocol.messages import EmptyRequest, FrameReply
 
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    settings = _settings(connect)
     try:
         with open_session(settings) as session:
             reply = call(
                 session,
-                Keys(system).guidance_cmd("frame"),
+                Keys(system).guidance_cmd("frame", CLI_ID),
                 EmptyRequest(client=CLI_ID),
                 FrameReply,
                 5.0,
@@ -209,7 +246,7 @@ def frame(
 # ------------------------------------------------------------------------- robot client
 @contextmanager
 def _client(connect: list[str] | None, system: str, timeout_s: float = 5.0):  # type: ignore[no-untyped-def]
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    settings = _settings(connect)
     with open_session(settings) as session:
         client = RobotClient(session, system=system, client_id=CLI_ID, timeout_s=timeout_s)
         token = client.declare_presence()  # the dead-man: our motions stop if we vanish
@@ -393,6 +430,23 @@ def robot_interlock(
         _fail(exc)
 
 
+@robot_app.command("take-control")
+def robot_take_control(
+    reason: Annotated[str, typer.Option("--reason", help="Why (kept in the audit log).")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Take command of the robot from another workstation (explicit and logged). A motion the
+    other one started is stopped first; clear-fault then hands the robot to you."""
+    try:
+        with _client(connect, system) as c:
+            r = c.take_control(reason)
+            console.print(r.message)
+            print_state(r.state)
+    except TrusbotError as exc:
+        _fail(exc)
+
+
 def record_frames(session: Any, system: str, out: Path, n_frames: int,
                   timeout_s: float = 30.0) -> int:
     """Record ``n_frames`` of the ``guidance/frame`` stream into a PLUS sequence (images,
@@ -437,7 +491,7 @@ def record(
 ) -> None:
     """Record the live frames with their robot poses as a PLUS .igs.mha sequence (opens in
     PLUS and 3D Slicer; replays through the `sequence` grabber backend)."""
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    settings = _settings(connect)
     with open_session(settings) as session:
         n = record_frames(session, system, out, frames)
     if n == 0:
@@ -455,30 +509,24 @@ def _guidance_call(
     reply_model: Any,
     timeout_s: float = 10.0,
 ) -> Any:
-    from protocol.client import call
-    from protocol.keys import Keys
+    from protocol.client import GuidanceClient
 
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
-    with open_session(settings) as session:
-        return call(session, Keys(system).guidance_cmd(name), request, reply_model, timeout_s)
+    with open_session(_settings(connect)) as session:
+        return GuidanceClient(session, system, CLI_ID).call(name, request, reply_model, timeout_s)
 
 
 def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
     """Show a job's progress (polling ``jobs``) until it ends; Ctrl-C cancels it."""
-    from protocol.client import call
-    from protocol.keys import Keys
+    from protocol.client import GuidanceClient
     from protocol.messages import JobReply, JobRequest, JobsReply, JobState
 
-    keys = Keys(system)
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
-    with open_session(settings) as session:
+    with open_session(_settings(connect)) as session:
+        guidance = GuidanceClient(session, system, CLI_ID)
         # the dead-man: while we follow the job it runs only as long as we are alive
         token = RobotClient(session, system=system, client_id=CLI_ID).declare_presence()
         try:
             while True:
-                st = call(
-                    session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply, 5.0
-                ).jobs[0]
+                st = guidance.call("jobs", JobRequest(job_id=job_id), JobsReply, 5.0).jobs[0]
                 p = st.progress
                 console.print(
                     f"\r{job_id}: {p.fraction * 100:5.1f} %  {p.stage}: {p.message}" + " " * 10,
@@ -490,7 +538,7 @@ def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
                 time.sleep(0.5)
         except KeyboardInterrupt:
             console.print("\ncancelling (the robot stops)")
-            call(session, keys.guidance_cmd("cancel"), JobRequest(job_id=job_id), JobReply, 5.0)
+            guidance.call("cancel", JobRequest(job_id=job_id), JobReply, 5.0)
             raise typer.Exit(130) from None
         finally:
             token.undeclare()
@@ -667,6 +715,34 @@ def calibrate_needle_cmd(
                       f"{c['residual_rms_mm']:.3f} mm")
 
 
+@calibrate_app.command("handeye")
+def calibrate_handeye_cmd(
+    fit: Annotated[int | None, typer.Option("--fit", help="Fit poses (default: config, 20).")
+                   ] = None,
+    validation: Annotated[int | None, typer.Option(
+        "--validation", help="Held-out validation poses (default: config, 5).")] = None,
+    depth: Annotated[float | None, typer.Option(help="Depth setting (mm).")] = None,
+    gain: Annotated[float | None, typer.Option(help="Gain setting (dB).")] = None,
+    speed: Annotated[float, typer.Option(help="Fraction of the velocity limits.")] = 1.0,
+    seed: Annotated[int, typer.Option(help="Another, disjoint pose set.")] = 0,
+    no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Fixed-probe hand-eye calibration (arm6 systems): move the instrument across the image
+    plane, detect the blob, solve the 8 parameters, validate, store."""
+    from client.handeye_cli import print_handeye_calibration
+    from daemon.handeye_files import HandEyeCalibration
+    from protocol.messages import CalibrateHandEyeRequest
+
+    req = CalibrateHandEyeRequest(client=CLI_ID, n_fit=fit, n_validation=validation,
+                                  depth_mm=depth, gain_db=gain, speed_scale=speed, seed=seed)
+    res = _run_job(connect, system, "calibrate_handeye", req, no_wait)
+    if res:
+        console.print(f"hand-eye calibration {res['calibration_id']} (active)")
+        print_handeye_calibration(HandEyeCalibration.model_validate(res["calibration"]))
+
+
 @app.command()
 def target(
     point: Annotated[list[float] | None, typer.Argument(help="X Y Z in R, mm")] = None,
@@ -711,7 +787,7 @@ def run_plan_cmd(
     except PlanError as exc:
         err_console.print(f"error: {exc}")
         raise typer.Exit(2) from None
-    settings = ZenohSettings(mode="peer", connect=connect or DEFAULT_CONNECT)
+    settings = _settings(connect)
     with open_session(settings) as session:
         try:
             results = run_plan(session, steps, system=system,

@@ -32,6 +32,8 @@ from protocol.messages import (
 )
 from protocol.zenoh_config import ZenohSettings, open_session
 
+DEMO_ID = "demo"
+"""The demo's name in command keys, audit and dead-man."""
 console = Console()
 
 DEMO_POSES_DEG_MM: tuple[tuple[float, float, float, float], ...] = (
@@ -47,11 +49,11 @@ def _q(p: tuple[float, float, float, float]) -> list[float]:
 
 def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
     """Start a guidance job and show its progress (one line per stage change) until it ends."""
-    r = call(session, keys.guidance_cmd(name), request, JobReply, 10.0)
+    r = call(session, keys.guidance_cmd(name, DEMO_ID), request, JobReply, 10.0)
     job_id = r.job.progress.job_id
     last = ""
     while True:
-        st = call(session, keys.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply,
+        st = call(session, keys.guidance_cmd("jobs", DEMO_ID), JobRequest(job_id=job_id), JobsReply,
                   5.0).jobs[0]
         p = st.progress
         line = f"{p.fraction * 100:5.1f} %  {p.stage}: {p.message}"
@@ -69,14 +71,14 @@ def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
 def _calibrate_probe(session: Any, keys: Keys) -> None:
     from client.cli import print_probe_calibration
 
-    res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client="demo", n_poses=16))
+    res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client=DEMO_ID, n_poses=16))
     print_probe_calibration(res["calibration"], res["calibration_id"])
 
 
 def _scene(session: Any, keys: Keys, scene: str) -> None:
     console.print(f"(lab technician: the {scene} phantom goes in front of the probe)")
-    call(session, keys.guidance_cmd("sim_scene"),
-         SimSceneRequest(client="demo", scene=scene),  # type: ignore[arg-type]
+    call(session, keys.guidance_cmd("sim_scene", DEMO_ID),
+         SimSceneRequest(client=DEMO_ID, scene=scene),  # type: ignore[arg-type]
          JobsReply, 5.0)
 
 
@@ -86,14 +88,14 @@ def _needle_scan_target(session: Any, keys: Keys) -> None:
 
     console.rule("needle-guide calibration (implanted stylet segment)")
     _scene(session, keys, "stylet")
-    res = _job(session, keys, "calibrate_needle", CalibrateNeedleRequest(client="demo"))
+    res = _job(session, keys, "calibrate_needle", CalibrateNeedleRequest(client=DEMO_ID))
     cal = res["calibration"]
     console.print(f"guide direction g_P = {[round(x, 4) for x in cal['g_P']]}, point q_P = "
                   f"{[round(x, 2) for x in cal['q_P_mm']]} mm, stylet "
                   f"{cal['stylet_length_mm']:.1f} mm, stored {res['calibration_id']}")
     console.rule("rotary 3-D scan of the gelatin phantom (-50..50°, 2.5° steps)")
     _scene(session, keys, "gelatin")
-    scan = _job(session, keys, "scan", ScanRequest(client="demo", start=-50, stop=50, step=2.5,
+    scan = _job(session, keys, "scan", ScanRequest(client=DEMO_ID, start=-50, stop=50, step=2.5,
                                                    spacing_mm=1.0))
     console.print(f"volume {scan['shape']} voxels at {scan['spacing_mm'][0]} mm -> {scan['path']}"
                   f" (probe calibration {scan['probe_calibration_id']})")
@@ -104,7 +106,7 @@ def _needle_scan_target(session: Any, keys: Keys) -> None:
     target = [float(x) for x in blobs[0].centre_R_mm]
     console.rule(f"target the most conspicuous inclusion at {[round(x, 1) for x in target]} mm")
     res = _job(session, keys, "target",
-               TargetRequest(client="demo", target_R_mm=target, mode="tip"))
+               TargetRequest(client=DEMO_ID, target_R_mm=target, mode="tip"))
     q = res["q_deg_mm"]
     console.print(f"aimed: ry {q[0]:.2f}°, rx {q[1]:.2f}°, rz {q[2]:.2f}°, d {q[3]:.2f} mm; "
                   f"insert the {res['needle_length_mm']:.0f} mm needle to the "

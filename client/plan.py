@@ -356,7 +356,7 @@ class _Runner:
         self.job_id: str | None = None
 
     def _guidance(self, name: str, req: Request, model: type[Any]) -> Any:
-        return call(self.session, self.keys.guidance_cmd(name), req, model, 10.0)
+        return call(self.session, self.keys.guidance_cmd(name, self.plan.client), req, model, 10.0)
 
     def _job(self, i: int, do: str, name: str, req: Request) -> dict[str, Any]:
         reply: JobReply = self._guidance(name, req, JobReply)

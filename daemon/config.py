@@ -243,12 +243,24 @@ Joint = Annotated[RotaryJoint | LinearJoint, Field(discriminator="kind")]
 
 
 class KinematicsSettings(Strict):
-    """TRUS robot model of DESIGN.md: T_R_P(q) = Ry(ry)·Rx(rx)·Tz(d)·Rz(rz)·T_flange."""
+    """The robot model (DESIGN.md: the robot model is configuration).
 
-    model: Literal["trus4"] = "trus4"
+    ``trus4`` (default): the TRUS robot, T_R_P(q) = Ry(ry)·Rx(rx)·Tz(d)·Rz(rz)·T_flange, four
+    joints (ry, rx, rz, d). ``arm6``: a 6-DoF serial arm (DH table ``arm``) holding an
+    instrument rod along its end-effector axis k_6 (Vitrani & Morel's fixed-probe system);
+    the state's pose is then T_0_6, the end effector in the base frame.
+    """
+
+    model: Literal["trus4", "arm6"] = "trus4"
     flange_translation_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     flange_rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Extrinsic x-y-z rotation angles of T_flange, degrees."""
+    """Extrinsic x-y-z rotation angles of T_flange, degrees (trus4 only)."""
+    arm: Literal["UR5"] = "UR5"
+    """arm6: the DH table by name (calib.arm6; joint limits come from ``[[joints]]``)."""
+    tip_offset_mm: Annotated[float, Field(ge=0.0, le=2000.0)] = 300.0
+    """arm6: the instrument tip's distance from O_6 along k_6."""
+    instrument_diameter_mm: Annotated[float, Field(gt=0.0, le=50.0)] = 3.0
+    """arm6: the rod's diameter (the simulator renders it; the calibration does not use it)."""
 
 
 class LoopSettings(Strict):
@@ -280,6 +292,8 @@ class GrabberSettings(Strict):
     fps: Annotated[float, Field(gt=0.0, le=240.0)] = 30.0
     depth_mm: Annotated[float, Field(gt=0.0, le=300.0)] = 60.0
     """The scanner's depth setting (each has its own mm/px, scaling about the isocenter)."""
+    gain_db: Annotated[float, Field(ge=-40.0, le=60.0)] = 0.0
+    """The scanner's overall gain setting (the simulator renders with it)."""
 
 
 class ProbeCadSettings(Strict):
@@ -317,6 +331,51 @@ class CalibrationWorkspace(Strict):
     d_mm: tuple[float, float] = (0.0, 30.0)
 
 
+class HandEyeSettings(Strict):
+    """The fixed probe of an ``arm6`` system and its hand-eye calibration (Vitrani & Morel).
+
+    The nominal pose of the image frame I (origin at the isocenter O, x_I lateral, y_I depth,
+    z_I normal to the image plane) in the robot base frame R = F_0, as a user measures it
+    with a ruler: it seeds the pose planner and the solver's p_init (eq. 4 with the nominal
+    scales of ``probe_cad``). The solved parameters replace it.
+    """
+
+    nominal_position_mm: tuple[float, float, float] = (-480.0, -140.0, 160.0)
+    """The isocenter O in R (mm)."""
+    nominal_euler_xyz_deg: tuple[float, float, float] = (180.0, 0.0, -175.0)
+    """R_R_I = Rx·Ry·Rz of these angles (deg)."""
+    n_fit: Annotated[int, Field(ge=5, le=200)] = 20
+    n_validation: Annotated[int, Field(ge=0, le=100)] = 5
+    region_lateral_mm: tuple[float, float] = (-16.0, 16.0)
+    """Planned crossings: lateral range about O (mm, nominal)."""
+    region_depth_fraction: tuple[float, float] = (0.2, 0.8)
+    """Planned crossings: depth range as fractions of the depth setting."""
+    approach_in_I: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """Mean instrument direction in I (must cross the image plane)."""
+    tilt_deg: tuple[float, float] = (10.0, 35.0)
+    """Tilt of each planned direction from the approach (deg)."""
+    spin_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 20.0
+    """Spin about the instrument drawn in ±this (deg): varies the IK only (a line is
+    invariant under it), so small spins mean short moves."""
+    tip_beyond_mm: Annotated[float, Field(ge=0.0, le=200.0)] = 20.0
+    """The tip passes the image plane by this much (the blob is the rod, not its end)."""
+
+    @model_validator(mode="after")
+    def _ranges(self) -> HandEyeSettings:
+        lo, hi = self.region_lateral_mm
+        d0, d1 = self.region_depth_fraction
+        t0, t1 = self.tilt_deg
+        if not lo < hi:
+            raise ValueError(f"region_lateral_mm must be (lower, upper), got {(lo, hi)}")
+        if not 0.0 <= d0 < d1 <= 1.0:
+            raise ValueError(f"region_depth_fraction must be 0 <= lo < hi <= 1, got {(d0, d1)}")
+        if not 0.0 <= t0 <= t1 < 90.0:
+            raise ValueError(f"tilt_deg must be 0 <= lo <= hi < 90, got {(t0, t1)}")
+        if abs(self.approach_in_I[2]) < 1e-3 * max(1e-300, math.hypot(*self.approach_in_I)):
+            raise ValueError(f"approach_in_I {self.approach_in_I} lies in the image plane")
+        return self
+
+
 class GuidanceSettings(Strict):
     zenoh: ZenohSettings = ZenohSettings(
         listen=["tcp/127.0.0.1:7448"], connect=["tcp/127.0.0.1:7447"]
@@ -330,10 +389,21 @@ class GuidanceSettings(Strict):
     calibration_workspace: CalibrationWorkspace = CalibrationWorkspace()
     settle_s: Annotated[float, Field(ge=0.0, le=5.0)] = 0.15
     """Wait after a move before a frame counts (vibration, the state's publish period)."""
+    handeye: HandEyeSettings = HandEyeSettings()
+    """arm6 systems: the fixed probe and its hand-eye calibration."""
+
+
+class AccessSettings(Strict):
+    """Who may command the robot (docs/security.md: the commander and its takeover)."""
+
+    delegates: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]] = ["guidance"]
+    """Clients that command the robot on behalf of its commander (the guidance service during
+    a job, which checks that the job's starter is the commander); never become commander."""
 
 
 class RobotConfig(Strict):
     system: SystemSettings = SystemSettings()
+    access: AccessSettings = AccessSettings()
     zenoh: ZenohSettings = ZenohSettings(listen=["tcp/127.0.0.1:7447"])
     can: CanSettings = CanSettings()
     drive: DriveSettings = DriveSettings()
@@ -359,6 +429,13 @@ class RobotConfig(Strict):
         if self.kinematics.model == "trus4" and names != ["ry", "rx", "rz", "d"]:
             raise ValueError(
                 f"kinematics model 'trus4' needs joints named ry, rx, rz, d in order, got {names}"
+            )
+        if self.kinematics.model == "arm6" and (
+            len(self.joints) != 6 or any(j.kind != "rotary" for j in self.joints)
+        ):
+            raise ValueError(
+                f"kinematics model 'arm6' needs 6 rotary joints (joint 1 first), got "
+                f"{[(j.name, j.kind) for j in self.joints]}"
             )
         return self
 

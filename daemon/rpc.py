@@ -1,10 +1,18 @@
-"""Serve commands as zenoh queryables, one exact key and one worker thread per command.
+"""Serve commands as zenoh queryables, one key and one worker thread per command.
+
+A command ``<base>`` (e.g. ``.../robot/cmd/move_joints``) is served on ``<base>/*``: the caller
+queries ``<base>/<its name>`` (protocol/keys.py). The worker reads that name with
+:func:`caller_of` and it replaces the request's own ``client`` field, so handlers, the audit log,
+watchdogs and the dead-man all see the name in the key, the one the ACL has authenticated
+under access control (docs/security.md). A request whose ``client`` field names someone else is
+refused, so a confused client notices.
 
 The zenoh callback only puts the query in a queue (never call zenoh from a zenoh callback); the
-worker decodes the request, runs the handler and replies. A slow command therefore never delays
-another one: ``stop`` has its own lane and is answered while ``home`` is still running.
-A query whose key expression is not exactly the command's key (a wildcard selector such as
-``robot/cmd/*``) gets an error reply and runs nothing.
+worker decodes the request, runs the handler and replies on the query's own key (an ACL allows
+a reply only there). A slow command therefore never delays another one: ``stop`` has its own
+lane and is answered while ``home`` is still running. A query whose key is not exactly one
+plain name below the command (a wildcard selector such as ``robot/cmd/*/*``) gets an error
+reply and runs nothing.
 """
 
 from __future__ import annotations
@@ -28,7 +36,7 @@ from protocol.errors import (
     NotFoundError,
     TrusbotError,
 )
-from protocol.keys import is_wildcard
+from protocol.keys import caller_of, is_wildcard
 from protocol.messages import ErrorReply
 
 log = logging.getLogger(__name__)
@@ -46,7 +54,8 @@ class Encoded:
 
 @dataclass(frozen=True)
 class Command:
-    """One command: its key, request model and handler ``fn(request) -> reply model``."""
+    """One command: its base key (served on ``key/*``), request model and handler
+    ``fn(request) -> reply model``; ``request.client`` is the caller's name from the key."""
 
     key: str
     request_model: type[BaseModel]
@@ -73,7 +82,7 @@ class CommandServer:
         for cmd in commands:
             q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
             self._queryables.append(
-                session.declare_queryable(cmd.key, self._enqueue(q), complete=True)
+                session.declare_queryable(cmd.key + "/*", self._enqueue(q), complete=True)
             )
             t = threading.Thread(
                 target=self._serve,
@@ -88,15 +97,21 @@ class CommandServer:
         self._threads.append(t)
 
     def add_catch_all(self, pattern: str, known: set[str]) -> None:
-        """Answer queries on ``pattern`` (e.g. ``.../robot/cmd/*``) that name no known command
-        with NOT_FOUND; known exact keys are left to their own queryable."""
+        """Answer queries on ``pattern`` (e.g. ``.../robot/cmd/**``) that name no known command
+        with NOT_FOUND; ``<known base>/<user>`` is left to that command's own queryable."""
 
         def serve(query: zenoh.Query) -> None:
             key = str(query.key_expr)
-            if key in known:
+            if any(caller_of(key, base) is not None for base in known):
                 return
-            if is_wildcard(key):
+            if key in known:
                 err: TrusbotError = InvalidArgumentError(
+                    f"{key!r} names no caller: command keys are <command>/<your name> "
+                    "(protocol/keys.py)",
+                    {"field": "key_expr", "selector": key},
+                )
+            elif is_wildcard(key):
+                err = InvalidArgumentError(
                     f"selector {key!r} is a wildcard; commands answer only their exact key",
                     {"field": "key_expr", "selector": key},
                 )
@@ -159,33 +174,35 @@ class CommandServer:
                 self._answer(cmd, query)
 
     def _answer(self, cmd: Command, query: zenoh.Query) -> None:
+        selector = str(query.key_expr)
         try:
-            selector = str(query.key_expr)
-            if selector != cmd.key:
+            user = caller_of(selector, cmd.key)
+            if user is None:
                 raise InvalidArgumentError(
-                    f"selector {selector!r} is not the exact command key {cmd.key!r}; "
+                    f"selector {selector!r} is not {cmd.key!r}/<caller name>; "
                     "commands answer only their exact key, wildcards are refused",
                     {"field": "key_expr", "selector": selector},
                 )
             payload = query.payload.to_bytes() if query.payload is not None else None
             request = decode(payload, cmd.request_model)
+            request = _as_caller(request, user)
             reply = cmd.fn(request)
         except TrusbotError as err:
             if self._on_error is not None:
-                self._on_error(cmd.key, err)
+                self._on_error(selector, err)
             self._reply_error(query, err)
             return
         except Exception as exc:
             log.exception("command %s failed", cmd.key)
             internal = InternalError(f"{type(exc).__name__}: {exc}")
             if self._on_error is not None:
-                self._on_error(cmd.key, internal)
+                self._on_error(selector, internal)
             self._reply_error(query, internal)
             return
         if isinstance(reply, Encoded):
-            query.reply(cmd.key, reply.data, encoding=reply.encoding)
+            query.reply(selector, reply.data, encoding=reply.encoding)
         else:
-            query.reply(cmd.key, encode(reply), encoding=encoding_of(reply))
+            query.reply(selector, encode(reply), encoding=encoding_of(reply))
 
     def close(self) -> None:
         if self._stop.is_set():
@@ -201,6 +218,20 @@ class CommandServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _as_caller(request: BaseModel, user: str) -> BaseModel:
+    """The request as sent by ``user`` (the key's name). A ``client`` field left at its default
+    takes that name; one that names someone else is refused."""
+    claimed = getattr(request, "client", None)
+    if claimed is None:
+        return request
+    if claimed not in (user, "anonymous"):
+        raise InvalidArgumentError(
+            f"field 'client': {claimed!r} differs from the caller {user!r} named in the key",
+            {"field": "client", "client": claimed, "caller": user},
+        )
+    return request if claimed == user else request.model_copy(update={"client": user})
 
 
 def _jsonable(details: dict[str, Any]) -> dict[str, Any]:

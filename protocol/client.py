@@ -1,9 +1,13 @@
-"""Typed synchronous client of the robot service.
+"""Typed synchronous clients of the robot and guidance services.
 
-Every method sends one query to ``robot/cmd/<name>`` and returns the reply model, or raises the
+Every method sends one query to ``robot/cmd/<name>/<client id>`` (``guidance/cmd/...``) and
+returns the reply model, or raises the
 :mod:`protocol.errors` exception of the reply's error code. No reply at all within the timeout
 becomes :class:`NotRunningError`: the service is not running, or access control denied the query
 silently (zenoh's ACL gives the caller no reply).
+
+The client id is the caller's name in the key. Under access control it must be the session's
+zenoh user name (:func:`protocol.zenoh_config.session_user`), the only chunk the ACL allows it.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from protocol.messages import (
     RobotMode,
     RobotState,
     SetInterlockRequest,
+    TakeControlRequest,
 )
 
 R = TypeVar("R", bound=BaseModel)
@@ -88,7 +93,7 @@ class RobotClient:
     def _cmd(self, name: str, request: Request, timeout_s: float | None = None) -> CommandReply:
         return call(
             self.session,
-            self.keys.robot_cmd(name),
+            self.keys.robot_cmd(name, self.client_id),
             request,
             CommandReply,
             timeout_s or self.timeout_s,
@@ -142,6 +147,11 @@ class RobotClient:
         req = SetInterlockRequest(client=self.client_id, needle_inserted=needle_inserted)
         return self._cmd("set_interlock", req)
 
+    def take_control(self, reason: str) -> CommandReply:
+        """Become the robot's commander in place of another client (logged with ``reason``);
+        a motion the previous commander started is stopped first (STOPPED, latched)."""
+        return self._cmd("take_control", TakeControlRequest(client=self.client_id, reason=reason))
+
     def wait_motion(
         self,
         move_id: int,
@@ -170,3 +180,33 @@ class RobotClient:
                     ErrorCode.TIMEOUT, f"motion {move_id} not finished in {timeout_s} s"
                 )
             time.sleep(poll_s if math.isfinite(poll_s) else 0.1)
+
+
+class GuidanceClient:
+    """Client of the guidance service: ``call(name, request, reply_model)`` on
+    ``guidance/cmd/<name>/<client_id>``, the request's ``client`` set to ``client_id``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        system: str = "sim",
+        client_id: str = "cli",
+        timeout_s: float = 10.0,
+    ) -> None:
+        self.session = session
+        self.keys = Keys(system)
+        self.client_id = client_id
+        self.timeout_s = timeout_s
+
+    def call(
+        self, name: str, request: Request, reply_model: type[R], timeout_s: float | None = None
+    ) -> R:
+        if request.client != self.client_id:
+            request = request.model_copy(update={"client": self.client_id})
+        return call(
+            self.session,
+            self.keys.guidance_cmd(name, self.client_id),
+            request,
+            reply_model,
+            timeout_s or self.timeout_s,
+        )

@@ -65,6 +65,12 @@ class SetInterlockRequest(Request):
     needle_inserted: bool
 
 
+class TakeControlRequest(Request):
+    """Take command of the robot from another client: explicit, with a reason for the log."""
+
+    reason: str = Field(min_length=1, max_length=200)
+
+
 class RobotMode(StrEnum):
     """The robot service's own state (not a drive's CiA 402 state)."""
 
@@ -242,6 +248,19 @@ class CalibrateProbeRequest(Request):
     max_incidence_deg: Annotated[float, Field(gt=0.0, lt=60.0, allow_inf_nan=False)] = 20.0
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+
+
+class CalibrateHandEyeRequest(Request):
+    """Fixed-probe hand-eye calibration (Vitrani & Morel) of an ``arm6`` system; None: the
+    config's ``[guidance.handeye]`` counts and the scanner's current settings."""
+
+    n_fit: Annotated[int, Field(ge=5, le=200)] | None = None
+    n_validation: Annotated[int, Field(ge=0, le=100)] | None = None
+    depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = None
+    gain_db: Annotated[float, Field(ge=-40.0, le=60.0, allow_inf_nan=False)] | None = None
+    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    seed: Annotated[int, Field(ge=0, le=10_000)] = 0
+    """Offset into the planner's low-discrepancy sequences (another, disjoint pose set)."""
 
 
 class CalibrationRequest(Request):

@@ -13,6 +13,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 _ENDPOINT_PROTOCOLS = ("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/", "ws/")
 
 
+LEASE_MS = 2000
+"""Default link lease: bounds how late a service sees a frozen or unplugged client's liveliness
+token go (zenoh's own default is 10 s; keep-alives go every lease/4)."""
+
+
 class ZenohSettings(BaseModel):
     """Where a session listens and connects; endpoints: zenoh locators (``tcp/127.0.0.1:7447``)."""
 
@@ -22,8 +27,13 @@ class ZenohSettings(BaseModel):
     listen: list[str] = Field(default_factory=list)
     connect: list[str] = Field(default_factory=list)
     config_file: Path | None = None
-    """A zenoh JSON5 config read first (ACL, TLS, users); ``mode`` and the endpoint lists above
-    always replace the file's (give the endpoints here, explicitly, also with a file)."""
+    """A zenoh JSON5 config read first (ACL, TLS, users, endpoints); ``mode`` replaces the
+    file's, and so does each endpoint list above that is not empty."""
+    lease_ms: int | None = Field(default=LEASE_MS, ge=100, le=60_000)
+    """The link lease this session announces: a peer that hears nothing from it for this long
+    (process frozen, cable pulled) drops the link, and with it this session's liveliness
+    tokens, which is what the services' dead-man watches. None keeps the file's (or zenoh's
+    10 s default)."""
     allow_insecure: bool = False
     """Start even when the session is reachable beyond this host without TLS, authentication
     and access control (the services refuse that otherwise; ``--insecure`` sets this)."""
@@ -47,13 +57,32 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         else zenoh.Config()
     )
     conf.insert_json5("mode", json.dumps(settings.mode))
-    conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
-    conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    # a config file's endpoints stand unless the settings give their own
+    if settings.listen or settings.config_file is None:
+        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    if settings.connect or settings.config_file is None:
+        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
     # Advanced publishers (state kept for late joiners) sequence samples by timestamp.
     conf.insert_json5("timestamping/enabled", "true")
+    if settings.lease_ms is not None:
+        conf.insert_json5("transport/link/tx/lease", str(settings.lease_ms))
     return conf
+
+
+def session_user(settings: ZenohSettings) -> str | None:
+    """The user name the session authenticates as (``transport/auth/usrpwd/user`` of the config
+    file), or None without a file or user: under access control a client must name itself so
+    in command keys (protocol/keys.py)."""
+    if settings.config_file is None:
+        return None
+    conf = zenoh.Config.from_file(str(settings.config_file))
+    try:
+        user = json.loads(conf.get_json("transport/auth/usrpwd/user"))
+    except (ValueError, KeyError):
+        return None
+    return user if isinstance(user, str) and user else None
 
 
 def open_session(settings: ZenohSettings, check: str | None = None) -> zenoh.Session:

@@ -16,6 +16,7 @@ def main() -> None:
     with open_session(ZenohSettings(connect=[endpoint])) as s:
         c = RobotClient(s, client_id="ws-deadman")
         token = c.declare_presence()
+        c.take_control("dead-man test: this workstation moves the robot")
         c.move_joints([math.radians(40), math.radians(25), math.radians(90), 95.0],
                       speed_scale=0.3, watchdog_s=60.0)
         print("READY", flush=True)

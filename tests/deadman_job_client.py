@@ -15,8 +15,10 @@ from protocol.zenoh_config import ZenohSettings, open_session
 def main() -> None:
     endpoints = sys.argv[1:]
     with open_session(ZenohSettings(connect=endpoints)) as s:
-        token = RobotClient(s, client_id="ws-job").declare_presence()
-        r = call(s, Keys("sim").guidance_cmd("scan"),
+        me = RobotClient(s, client_id="ws-job")
+        token = me.declare_presence()
+        me.take_control("dead-man test: this workstation runs the scan")
+        r = call(s, Keys("sim").guidance_cmd("scan", "ws-job"),
                  ScanRequest(client="ws-job", start=-30, stop=30, step=1, spacing_mm=1.0),
                  JobReply, 10.0)
         print("READY", r.job.progress.job_id, flush=True)

@@ -36,6 +36,7 @@ from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
 
 K = Keys("sim")
+ME = "ws1"  # the rig's robot client: the commander
 
 
 @pytest.fixture
@@ -47,7 +48,7 @@ def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
 
 def _job(rig: StackRig, job_id: str) -> JobStatus:
     return call(
-        rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply, 5.0
+        rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job_id), JobsReply, 5.0
     ).jobs[0]
 
 
@@ -65,7 +66,7 @@ def _wait_job(rig: StackRig, job_id: str, timeout_s: float = 120.0) -> JobStatus
 def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
     r = call(
         rig.session,
-        K.guidance_cmd("calibrate_probe"),
+        K.guidance_cmd("calibrate_probe", ME),
         CalibrateProbeRequest(n_poses=14),
         JobReply,
         5.0,
@@ -85,7 +86,7 @@ def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
     assert cal["residual_rms_mm"] < 0.1
     # stored, active, listed
     reply = call(
-        rig.session, K.guidance_cmd("calibration"), CalibrationRequest(), CalibrationReply, 5.0
+        rig.session, K.guidance_cmd("calibration", ME), CalibrationRequest(), CalibrationReply, 5.0
     )
     assert reply.active["probe"] == st.result["calibration_id"]
     assert [c["id"] for c in reply.calibrations] == [st.result["calibration_id"]]
@@ -106,7 +107,7 @@ def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
 def test_cancel_stops_the_job_and_the_robot(rig: StackRig) -> None:
     r = call(
         rig.session,
-        K.guidance_cmd("calibrate_probe"),
+        K.guidance_cmd("calibrate_probe", ME),
         CalibrateProbeRequest(n_poses=14),
         JobReply,
         5.0,
@@ -116,12 +117,12 @@ def test_cancel_stops_the_job_and_the_robot(rig: StackRig) -> None:
         lambda: _job(rig, job_id).progress.stage == "acquire", timeout_s=20.0, what="acquisition"
     )
     time.sleep(0.3)
-    call(rig.session, K.guidance_cmd("cancel"), JobRequest(job_id=job_id), JobReply, 5.0)
+    call(rig.session, K.guidance_cmd("cancel", ME), JobRequest(job_id=job_id), JobReply, 5.0)
     assert rig.robot.state().mode is RobotMode.STOPPED  # stopped before the reply
     st = _wait_job(rig, job_id, 10.0)
     assert st.progress.state is JobState.CANCELLED
     reply = call(
-        rig.session, K.guidance_cmd("calibration"), CalibrationRequest(), CalibrationReply, 5.0
+        rig.session, K.guidance_cmd("calibration", ME), CalibrationRequest(), CalibrationReply, 5.0
     )
     assert reply.calibrations == []  # nothing half-done was stored
 
@@ -129,7 +130,8 @@ def test_cancel_stops_the_job_and_the_robot(rig: StackRig) -> None:
 def test_calibrate_needs_an_enabled_homed_robot(channel: str, tmp_path: Path) -> None:
     with StackRig(channel, tmp_path) as rig:
         r = call(
-            rig.session, K.guidance_cmd("calibrate_probe"), CalibrateProbeRequest(), JobReply, 5.0
+            rig.session, K.guidance_cmd("calibrate_probe", ME), CalibrateProbeRequest(), JobReply,
+            5.0,
         )
         st = _wait_job(rig, r.job.progress.job_id, 10.0)
         assert st.progress.state is JobState.FAILED

@@ -39,7 +39,7 @@ def _paired(rig: StackRig) -> bool:
 
 def _frame(rig: StackRig) -> FrameReply:
     wait_for(lambda: _paired(rig), what="a frame paired with a robot state")
-    return call(rig.session, KEYS.guidance_cmd("frame"), EmptyRequest(), FrameReply, 5.0)
+    return call(rig.session, KEYS.guidance_cmd("frame", "ws1"), EmptyRequest(), FrameReply, 5.0)
 
 
 def _true_line_v(rig: StackRig) -> float:

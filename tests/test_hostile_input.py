@@ -22,23 +22,30 @@ from hypothesis import HealthCheck, Phase, assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.serial.codec import Frame, FrameDecoder, encode_frame
+from protocol.client import call
 from protocol.codec import decode
 from protocol.errors import TrusbotError
-from protocol.keys import ROBOT_COMMANDS, Keys
+from protocol.keys import GUIDANCE_COMMANDS, ROBOT_COMMANDS, Keys
 from protocol.messages import (
     CommandReply,
     EmptyRequest,
     ErrorReply,
+    FrameReply,
     HomeRequest,
+    JobRequest,
+    JobsReply,
     MoveJointsRequest,
     MovePoseRequest,
     RobotMode,
     SetInterlockRequest,
+    TakeControlRequest,
 )
 from tests.robot_rig import Rig, rpdo_frames, wait_for
+from tests.stack_rig import StackRig
 from tests.test_robot_service import ServiceRig
 
 KEYS = Keys("sim")
+ME = "ws1"  # the rig's client, which commands the robot: only validation stands in the way
 MODELS: dict[str, type[Any]] = {
     "state": EmptyRequest,
     "enable": EmptyRequest,
@@ -49,8 +56,13 @@ MODELS: dict[str, type[Any]] = {
     "move_joints": MoveJointsRequest,
     "move_pose": MovePoseRequest,
     "set_interlock": SetInterlockRequest,
+    "take_control": TakeControlRequest,
 }
-FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted", "turbo")
+FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted", "reason",
+          "turbo")
+# the guidance requests' fields (a payload built from them gets past the JSON layer)
+GUIDANCE_FIELDS = ("client", "kind", "start", "stop", "step", "spacing_mm", "target_R_mm",
+                   "job_id", "action", "id", "n_poses", "scene", "volume", "mode", "sweep_deg")
 HYPO = settings(
     max_examples=40,
     deadline=None,
@@ -82,14 +94,14 @@ field_values = st.one_of(
 
 
 @st.composite
-def request_like(draw: st.DrawFn) -> bytes:
+def request_like(draw: st.DrawFn, fields: tuple[str, ...] = FIELDS) -> bytes:
     """A JSON object with the requests' field names and hostile values."""
-    keys = draw(st.lists(st.sampled_from(FIELDS), min_size=1, max_size=4, unique=True))
+    keys = draw(st.lists(st.sampled_from(fields), min_size=1, max_size=4, unique=True))
     parts = []
     for k in keys:
         if draw(st.booleans()):
             value = draw(bad_numbers)
-            if k in ("q", "T_R_P") and draw(st.booleans()):
+            if k in ("q", "T_R_P", "target_R_mm") and draw(st.booleans()):
                 value = f"[{value}, 0, 0, 0]"
         else:
             value = json.dumps(draw(field_values), allow_nan=True)
@@ -102,6 +114,11 @@ hostile_payloads = st.one_of(
     json_values.map(lambda v: json.dumps(v).encode()),
     request_like(),
     st.text(max_size=200).map(lambda s: s.encode("utf-8", "surrogatepass")),
+)
+guidance_payloads = st.one_of(
+    st.binary(max_size=300),
+    json_values.map(lambda v: json.dumps(v).encode()),
+    request_like(GUIDANCE_FIELDS),
 )
 
 
@@ -138,7 +155,7 @@ def _assert_held(rig: ServiceRig, t0: float) -> None:
 
 
 def _check_reply(rig: ServiceRig, name: str, payload: bytes) -> None:
-    replies = rig.raw(KEYS.robot_cmd(name), payload)
+    replies = rig.raw(KEYS.robot_cmd(name, ME), payload)
     assert len(replies) == 1, (name, payload[:80], len(replies))
     reply = replies[0]
     if reply.err is not None:
@@ -187,10 +204,70 @@ HUGE: list[bytes] = [
 def test_huge_payloads_refused(ready: ServiceRig, name: str) -> None:
     t0 = time.monotonic()
     for payload in HUGE:
-        replies = list(ready.session.get(KEYS.robot_cmd(name), payload=payload, timeout=10.0))
+        replies = list(ready.session.get(KEYS.robot_cmd(name, ME), payload=payload, timeout=10.0))
         assert len(replies) == 1 and replies[0].err is not None, (name, len(payload))
     _assert_held(ready, t0)
     assert ready.client.state().mode is RobotMode.ENABLED
+
+
+@pytest.fixture
+def stack(channel: str, tmp_path: Path) -> Iterator[StackRig]:
+    """The whole stack (guidance service included), enabled and homed by ws1."""
+    with StackRig(channel, tmp_path) as rig:
+        rig.enable_home()
+        yield rig
+
+
+def _guidance_commands(rig: StackRig) -> dict[str, type[Any]]:
+    """Every command the guidance service serves, with its request model (from the service
+    itself, so a command added later is covered too)."""
+    return {c.key.rsplit("/", 1)[-1]: c.request_model for c in rig.guidance._commands()}
+
+
+def test_hostile_payloads_to_every_guidance_command(stack: StackRig) -> None:
+    """Each guidance command gets hostile payloads: every one gets exactly one error reply (or,
+    for the read-only ``frame``/``jobs``/``calibration``, possibly a normal one), no job starts,
+    the robot does not move, and the service keeps answering."""
+    read_only = {"frame", "jobs", "calibration"}
+    commands = _guidance_commands(stack)
+    assert set(GUIDANCE_COMMANDS) - {"calibrate_handeye"} <= set(commands)
+    before = stack.robot.state()
+    tried: dict[str, int] = dict.fromkeys(commands, 0)
+
+    def sweep(name: str, model: type[Any]) -> None:
+        key = KEYS.guidance_cmd(name, ME)
+
+        @HYPO
+        @given(payload=guidance_payloads)
+        def run(payload: bytes) -> None:
+            if name not in read_only:
+                try:
+                    decode(payload, model)
+                except TrusbotError:
+                    pass
+                else:
+                    assume(False)  # a valid request is a command, not hostile input
+            tried[name] += 1
+            replies = list(stack.session.get(key, payload=payload, timeout=10.0))
+            assert len(replies) == 1, (name, payload[:80], len(replies))
+            if replies[0].err is not None:
+                err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
+                assert err.message, (name, payload[:80])
+            else:
+                assert name in read_only, f"{name} accepted hostile payload {payload[:80]!r}"
+
+        run()
+
+    for name, model in sorted(commands.items()):
+        sweep(name, model)
+    assert all(n >= 10 for n in tried.values()), tried
+    jobs = call(stack.session, KEYS.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0).jobs
+    assert jobs == []
+    after = stack.robot.state()
+    assert after.mode is RobotMode.ENABLED and after.last_motion == before.last_motion
+    assert after.commander == "ws1"
+    frame = call(stack.session, KEYS.guidance_cmd("frame", ME), EmptyRequest(), FrameReply, 5.0)
+    assert frame.info.width > 0  # still answering
 
 
 # ---------------------------------------------------------------------------------------------

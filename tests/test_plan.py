@@ -19,6 +19,7 @@ from client.plan import (
     parse_plan,
     run_plan,
 )
+from protocol.client import RobotClient
 from protocol.errors import OutOfLimitsError
 from protocol.messages import RobotMode
 from tests.stack_rig import StackRig
@@ -115,6 +116,8 @@ def test_toml_syntax_error_and_the_shipped_example(tmp_path: Path) -> None:
 def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
     with StackRig(channel, tmp_path) as r:
         r.enable_home()
+        # the rig's ws1 enabled the robot; the plans below run as "plan" (their default client)
+        RobotClient(r.session, client_id="plan").take_control("test: the plan takes over")
         yield r
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from protocol.codec import MAX_PAYLOAD_BYTES, decode, encode, encoding_of
 from protocol.errors import ErrorCode, InvalidArgumentError, OutOfLimitsError, error_for
-from protocol.keys import Keys, is_wildcard
+from protocol.keys import Keys, caller_of, is_wildcard
 from protocol.messages import EmptyRequest, MoveJointsRequest, SetInterlockRequest
 
 
@@ -55,17 +55,29 @@ def test_round_trip_and_encoding() -> None:
 
 def test_keys() -> None:
     k = Keys("lab1")
-    assert k.robot_cmd("stop") == "trusbot/v1/lab1/robot/cmd/stop"
+    assert k.robot_cmd("stop", "ws1") == "trusbot/v1/lab1/robot/cmd/stop/ws1"
+    assert k.robot_cmd_base("stop") == "trusbot/v1/lab1/robot/cmd/stop"
+    assert k.guidance_cmd("scan", "ws1") == "trusbot/v1/lab1/guidance/cmd/scan/ws1"
     assert k.robot_state == "trusbot/v1/lab1/robot/state"
     assert k.job_progress("j7") == "trusbot/v1/lab1/guidance/job/j7/progress"
     assert k.sim("drive", "3") == "trusbot/v1/lab1/sim/drive/3"
     for bad in ("*", "**", "a/b", "", "$*"):
         with pytest.raises(ValueError, match="not a valid key chunk"):
-            k.robot_cmd(bad)
+            k.robot_cmd(bad, "ws1")
+        with pytest.raises(ValueError, match="not a valid key chunk"):
+            k.robot_cmd("stop", bad)
     with pytest.raises(ValueError, match="system"):
         Keys("a*")
     assert is_wildcard("trusbot/v1/sim/robot/cmd/*")
-    assert not is_wildcard(k.robot_cmd("stop"))
+    assert not is_wildcard(k.robot_cmd("stop", "ws1"))
+
+
+def test_caller_of_reads_one_plain_chunk() -> None:
+    base = Keys("lab1").robot_cmd_base("stop")
+    assert caller_of(f"{base}/ws1", base) == "ws1"
+    for bad in (base, f"{base}/", f"{base}/*", f"{base}/**", f"{base}/a/b", f"{base}x/ws1",
+                f"{base}/$*"):
+        assert caller_of(bad, base) is None, bad
 
 
 def test_error_for_maps_codes_to_classes() -> None:

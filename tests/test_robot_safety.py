@@ -190,6 +190,7 @@ def test_5_master_silent_during_motion_motors_come_to_rest(homed: Rig) -> None:
 # 6 ---------------------------------------------------------------------------------------------
 def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
     goal = _deg(40, 25, 90, 95)
+    homed.c.take_control("ws1", "test: ws1 commands, the others only read")
     _, move_id, duration = homed.c.move_joints("ws1", goal, 0.3, 0.4)
     assert duration > 2.0
     wait_for(
@@ -209,6 +210,7 @@ def test_6_no_command_within_watchdog_holds_motion(homed: Rig) -> None:
 
 
 def test_6_commands_from_the_commander_keep_motion_going(homed: Rig) -> None:
+    homed.c.take_control("ws1", "test: ws1 commands")
     _, move_id, _ = homed.c.move_joints("ws1", _deg(5, 0, 0, 10), 1.0, 0.3)
     while (homed.c.state("ws1").last_motion or {}).get("move_id") != move_id:
         time.sleep(0.05)

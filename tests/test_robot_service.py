@@ -150,7 +150,7 @@ def test_bad_move_input_refused_naming_field_nothing_sent(
     ready: ServiceRig, payload: bytes, field: str
 ) -> None:
     t0 = time.monotonic()
-    replies = ready.raw(KEYS.robot_cmd("move_joints"), payload)
+    replies = ready.raw(KEYS.robot_cmd("move_joints", "test"), payload)
     assert len(replies) == 1 and replies[0].err is not None
     err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
     assert err.code in (ErrorCode.INVALID_ARGUMENT, ErrorCode.OUT_OF_LIMITS)
@@ -185,7 +185,7 @@ def test_unknown_command_is_not_found(ready: ServiceRig) -> None:
 def test_service_answers_after_garbage(ready: ServiceRig) -> None:
     for name in ("enable", "stop", "state", "set_interlock", "move_pose", "home"):
         for payload in (b"\xff" * 64, b'{"client": 5}', b'{"needle_inserted": "on"}'):
-            replies = ready.raw(KEYS.robot_cmd(name), payload)
+            replies = ready.raw(KEYS.robot_cmd(name, "test"), payload)
             assert replies and replies[0].err is not None, (name, payload)
     assert ready.client.state().mode is RobotMode.ENABLED
 
@@ -231,15 +231,22 @@ def test_events_published_for_commands(svc: ServiceRig) -> None:
     assert any(e["kind"] == "command" and "enable" in str(e["message"]) for e in events)
 
 
-def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig) -> None:
-    """The commanding workstation process is SIGKILLed during a move: its liveliness token
-    vanishes with its TCP link and the robot quick-stops and latches STOPPED. Bound asserted:
-    1 s (the kernel closes the socket at once; zenoh's lease, 10 s by default, covers a
-    pulled cable instead)."""
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
+def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig, how: str) -> None:
+    """The commanding workstation process dies during a move: its liveliness token vanishes
+    and the robot quick-stops and latches STOPPED.
+
+    - SIGKILL (crash): the kernel closes the TCP link at once. Bound asserted: 1 s.
+    - SIGSTOP (frozen, or a pulled cable: the link stays up but nothing arrives): the robot's
+      session drops the link when the workstation's announced lease runs out
+      (``ZenohSettings.lease_ms``, 2 s). Bound asserted: lease + 1 s. The workstation's motion
+      watchdog (60 s here) is not what stops it."""
     import os
     import signal
     import subprocess
     import sys
+
+    from protocol.zenoh_config import LEASE_MS
 
     root = Path(__file__).resolve().parents[1]
     proc = subprocess.Popen(
@@ -251,15 +258,16 @@ def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig) -
         assert proc.stdout.readline().strip() == "READY"
         wait_for(lambda: ready.client.state().mode is RobotMode.MOVING, what="moving")
         time.sleep(0.5)
+        bound_s = 1.0 if how == "SIGKILL" else LEASE_MS / 1000 + 1.0
         t_kill = time.monotonic()
-        os.kill(proc.pid, signal.SIGKILL)
-        wait_for(lambda: ready.client.state().mode is RobotMode.STOPPED, timeout_s=3.0,
-                 what="dead-man stop")
+        os.kill(proc.pid, getattr(signal, how))
+        wait_for(lambda: ready.client.state().mode is RobotMode.STOPPED,
+                 timeout_s=bound_s + 2.0, what="dead-man stop")
         latency = time.monotonic() - t_kill
     finally:
         proc.kill()
         proc.wait()
-    assert latency < 1.0
+    assert latency < bound_s, f"{how}: stopped after {latency:.2f} s"
     st = ready.client.state()
     assert st.last_motion is not None and st.last_motion["result"] == "stopped"
     for name in ("ry", "rx", "rz", "d"):

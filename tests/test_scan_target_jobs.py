@@ -10,13 +10,20 @@ import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from drivers.volume_io import read_volume
-from protocol.client import call
-from protocol.errors import InterlockError, NotFoundError, OutOfLimitsError, WrongStateError
+from protocol.client import RobotClient, call
+from protocol.errors import (
+    InterlockError,
+    NotFoundError,
+    NotPermittedError,
+    OutOfLimitsError,
+    WrongStateError,
+)
 from protocol.keys import Keys
 from protocol.messages import (
     CalibrateNeedleRequest,
@@ -34,6 +41,7 @@ from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
 
 K = Keys("sim")
+ME = "ws1"  # the rig's robot client: the commander
 
 
 def _true_probe_calibration(rig: StackRig) -> str:
@@ -51,15 +59,16 @@ def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
         yield r
 
 
-def _start(rig: StackRig, name: str, req: object) -> str:
-    r = call(rig.session, K.guidance_cmd(name), req, JobReply, 5.0)  # type: ignore[arg-type]
+def _start(rig: StackRig, name: str, req: Any) -> str:
+    r = call(rig.session, K.guidance_cmd(name, req.client if req.client != "anonymous" else ME),
+             req, JobReply, 5.0)
     return r.job.progress.job_id
 
 
 def _wait(rig: StackRig, job_id: str, timeout_s: float = 120.0) -> JobStatus:
     deadline = time.monotonic() + timeout_s
     while True:
-        st = call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply,
+        st = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job_id), JobsReply,
                   5.0).jobs[0]
         if st.progress.state is not JobState.RUNNING:
             return st
@@ -68,12 +77,28 @@ def _wait(rig: StackRig, job_id: str, timeout_s: float = 120.0) -> JobStatus:
 
 
 def _scene(rig: StackRig, scene: str) -> None:
-    call(rig.session, K.guidance_cmd("sim_scene"), SimSceneRequest(scene=scene), JobsReply, 5.0)  # type: ignore[arg-type]
+    call(rig.session, K.guidance_cmd("sim_scene", ME), SimSceneRequest(scene=scene), JobsReply, 5.0)  # type: ignore[arg-type]
 
 
 def test_scan_needs_a_probe_calibration(rig: StackRig) -> None:
     with pytest.raises(NotFoundError, match="calibrate probe"):
-        call(rig.session, K.guidance_cmd("scan"), ScanRequest(), JobReply, 5.0)
+        call(rig.session, K.guidance_cmd("scan", ME), ScanRequest(), JobReply, 5.0)
+
+
+def test_only_the_robots_commander_starts_a_job(rig: StackRig) -> None:
+    """ws1 commands the robot (it enabled and homed it): ws2's scan is refused, nothing runs and
+    nothing moves; after an explicit takeover ws2's scan starts."""
+    _true_probe_calibration(rig)
+    before = rig.robot.state()
+    with pytest.raises(NotPermittedError, match="commanded by 'ws1'"):
+        _start(rig, "scan", ScanRequest(client="ws2", start=-2, stop=2, step=1, spacing_mm=1.0))
+    assert call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0).jobs == []
+    after = rig.robot.state()
+    assert after.mode is RobotMode.ENABLED and after.last_motion == before.last_motion
+    RobotClient(rig.session, client_id="ws2").take_control("test: ws2 runs the scan")
+    job_id = _start(rig, "scan", ScanRequest(client="ws2", start=-2, stop=2, step=1,
+                                             spacing_mm=1.0))
+    assert _wait(rig, job_id).progress.state is JobState.DONE
 
 
 def test_scan_beyond_joint_limits_is_refused_naming_the_field(rig: StackRig) -> None:
@@ -165,10 +190,10 @@ def test_cancelled_scan_keeps_what_was_acquired(rig: StackRig) -> None:
     _true_probe_calibration(rig)
     job = _start(rig, "scan", ScanRequest(start=-30, stop=30, step=1, spacing_mm=1.0,
                                           name="partial"))
-    wait_for(lambda: call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job),
+    wait_for(lambda: call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job),
                           JobsReply, 5.0).jobs[0].progress.message.startswith("frame 6"),
              timeout_s=30.0, what="a few frames")
-    call(rig.session, K.guidance_cmd("cancel"), JobRequest(job_id=job), JobReply, 5.0)
+    call(rig.session, K.guidance_cmd("cancel", ME), JobRequest(job_id=job), JobReply, 5.0)
     st = _wait(rig, job, 20.0)
     assert st.progress.state is JobState.CANCELLED
     assert rig.robot.state().mode is RobotMode.STOPPED
@@ -180,16 +205,16 @@ def test_cancelled_scan_keeps_what_was_acquired(rig: StackRig) -> None:
 
 def test_sim_scene_refused_without_simulator_and_bad_names(rig: StackRig) -> None:
     with pytest.raises(WrongStateError.__mro__[1]):  # any TrusbotError
-        call(rig.session, K.guidance_cmd("sim_scene"), SimSceneRequest.model_construct(
+        call(rig.session, K.guidance_cmd("sim_scene", ME), SimSceneRequest.model_construct(
             client="x", scene="moon"), JobsReply, 5.0)
 
 
 def test_target_voxel_outside_volume_refused(rig: StackRig) -> None:
     with pytest.raises(NotFoundError):
-        call(rig.session, K.guidance_cmd("target"),
+        call(rig.session, K.guidance_cmd("target", ME),
              TargetRequest(volume="nope", voxel=[1, 2, 3]), JobReply, 5.0)
     with pytest.raises(OutOfLimitsError.__mro__[1]):
-        call(rig.session, K.guidance_cmd("target"), TargetRequest(), JobReply, 5.0)
+        call(rig.session, K.guidance_cmd("target", ME), TargetRequest(), JobReply, 5.0)
 
 
 def test_job_deadman_cancels_when_the_starter_dies(rig: StackRig) -> None:
@@ -209,7 +234,7 @@ def test_job_deadman_cancels_when_the_starter_dies(rig: StackRig) -> None:
         assert proc.stdout is not None
         word, job_id = proc.stdout.readline().split()
         assert word == "READY"
-        wait_for(lambda: call(rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id),
+        wait_for(lambda: call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job_id),
                               JobsReply, 5.0).jobs[0].progress.stage == "acquire",
                  timeout_s=20.0, what="scan acquiring")
         t_kill = time.monotonic()

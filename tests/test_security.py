@@ -26,11 +26,11 @@ import pytest
 import zenoh
 from zenoh import ext as zext
 
+from daemon.audit import read_audit
 from daemon.robot.service import RobotService
 from daemon.security import (
     CommandKeys,
     InsecureConfigError,
-    KeyScheme,
     Role,
     SecurityInitError,
     SecurityLayout,
@@ -39,9 +39,10 @@ from daemon.security import (
     init_security,
     posture,
 )
+from daemon.security.acl import ROBOT_COMMANDS_FOR_GUIDANCE
 from daemon.security.pki import create_authority, issue_certificate
 from protocol.client import RobotClient
-from protocol.errors import NotRunningError
+from protocol.errors import NotPermittedError, NotRunningError
 from protocol.keys import ROBOT_COMMANDS, Keys
 from protocol.messages import RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session, zenoh_config
@@ -55,7 +56,7 @@ DENY_TIMEOUT_S = 0.8
 ALIVE_ALL = f"{KEYS.root}/alive/*"
 
 
-def _layout(root: Path, scheme: KeyScheme) -> SecurityLayout:
+def _layout(root: Path) -> SecurityLayout:
     return init_security(
         root,
         endpoints={
@@ -64,18 +65,12 @@ def _layout(root: Path, scheme: KeyScheme) -> SecurityLayout:
         },
         operators=("ws1", "ws2"),
         observers=("viewer",),
-        scheme=scheme,
     )
 
 
 @pytest.fixture(scope="module")
-def plain(tmp_path_factory: pytest.TempPathFactory) -> SecurityLayout:
-    return _layout(tmp_path_factory.mktemp("sec-plain"), KeyScheme.PLAIN)
-
-
-@pytest.fixture(scope="module")
 def ident(tmp_path_factory: pytest.TempPathFactory) -> SecurityLayout:
-    return _layout(tmp_path_factory.mktemp("sec-ident"), KeyScheme.IDENTITY)
+    return _layout(tmp_path_factory.mktemp("sec-ident"))
 
 
 def settings(layout: SecurityLayout, name: str, **override: Any) -> ZenohSettings:
@@ -150,13 +145,14 @@ def _rules_for(acl: dict[str, Any], subject: str, message: str, flow: str) -> se
 
 def test_robot_acl_lists_exact_command_keys_per_user(ident: SecurityLayout) -> None:
     acl = _raw_config(ident, "robot")["access_control"]
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     for user in ("ws1", "ws2", "guidance"):
         q = _rules_for(acl, user, "query", "ingress")
         # besides commands, only the state publisher's cache (verbatim @adv chunk) is queryable
         assert {k for k in q if "/cmd/" not in k} == {f"{KEYS.robot_state}/@adv/**"}
         q = {k for k in q if "/cmd/" in k}
-        assert q == {ck.robot_cmd(n, user) for n in ROBOT_COMMANDS}
+        names = ROBOT_COMMANDS_FOR_GUIDANCE if user == "guidance" else ROBOT_COMMANDS
+        assert q == {ck.robot_cmd(n, user) for n in names}
         assert not any(c in k for k in q for c in "*$?#")
     assert {k for k in _rules_for(acl, "viewer", "query", "ingress") if "/cmd/" in k} == set()
     assert _rules_for(acl, "viewer", "declare_subscriber", "ingress") >= {
@@ -173,7 +169,7 @@ def test_robot_acl_lists_exact_command_keys_per_user(ident: SecurityLayout) -> N
     assert _rules_for(g, "viewer", "query", "ingress") == set()
     assert "trusbot/v1/sim/guidance/cmd/scan/ws1" in _rules_for(g, "ws1", "query", "ingress")
     assert {k for k in _rules_for(g, "robot", "query", "egress") if "/cmd/" in k} == {
-        ck.robot_cmd(n, "guidance") for n in ROBOT_COMMANDS
+        ck.robot_cmd(n, "guidance") for n in ROBOT_COMMANDS if n != "take_control"
     }
 
 
@@ -208,7 +204,7 @@ class Probe:
 
 @pytest.fixture
 def services(ident: SecurityLayout) -> Iterator[tuple[Probe, Probe, ExitStack]]:
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     with ExitStack() as stack:
         robot = stack.enter_context(open_session(settings(ident, "robot")))
         rprobe = Probe(robot, [ck.robot_queryable(n) for n in ROBOT_COMMANDS])
@@ -230,7 +226,7 @@ def test_operator_reaches_its_own_command_keys_only(
     ident: SecurityLayout, services: tuple[Probe, Probe, ExitStack]
 ) -> None:
     rprobe, gprobe, _ = services
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     with open_session(settings(ident, "ws1")) as ws1:
         time.sleep(SETTLE_S)
         for name in ROBOT_COMMANDS:
@@ -261,7 +257,7 @@ def test_guidance_commands_the_robot_under_its_own_name(
     ident: SecurityLayout, services: tuple[Probe, Probe, ExitStack]
 ) -> None:
     rprobe, _, _ = services
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     # the fixture's guidance session is the guidance service: connected to the robot with its
     # own certificate and password
     with open_session(settings(ident, "ws2")) as ws2:
@@ -281,7 +277,7 @@ def test_observer_gets_no_reply_from_any_command(
     ident: SecurityLayout, services: tuple[Probe, Probe, ExitStack]
 ) -> None:
     rprobe, gprobe, _ = services
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     from daemon.security.acl import GUIDANCE_COMMANDS
 
     with open_session(settings(ident, "viewer")) as viewer:
@@ -307,7 +303,7 @@ def test_mixed_credentials_match_no_subject(
     """ws1's certificate with viewer's (valid) password: connects, but no ACL subject matches
     both names, so default deny applies to everything."""
     rprobe, _, _ = services
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     viewer_pw = ident.identities["viewer"].password
     with _custom_session(
         ident,
@@ -327,7 +323,7 @@ def test_mixed_credentials_match_no_subject(
 
 @pytest.fixture
 def robot_only(ident: SecurityLayout) -> Iterator[Probe]:
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     with open_session(settings(ident, "robot")) as robot:
         probe = Probe(robot, [ck.robot_queryable("state")])
         try:
@@ -343,7 +339,7 @@ def _robot_ep(layout: SecurityLayout) -> str:
 def _refused(layout: SecurityLayout, mode_client: bool, **patch: Any) -> None:
     """Peer mode: the session opens with no peer and the query goes nowhere. Client mode:
     zenoh.open raises."""
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     base = {"connect__endpoints": [_robot_ep(layout)], **patch}
     if mode_client:
         with pytest.raises(zenoh.ZError):
@@ -423,7 +419,7 @@ def test_plain_tcp_refused(ident: SecurityLayout, robot_only: Probe, mode: str) 
 
 
 # ---------------------------------------------------------------------------------------------
-# the real robot service behind the generated ACL (today's plain keys)
+# the real robot service behind the generated ACL
 
 
 class SecureRig:
@@ -450,8 +446,8 @@ class SecureRig:
 
 
 @pytest.fixture
-def secure(plain: SecurityLayout, channel: str, tmp_path: Path) -> Iterator[SecureRig]:
-    rig = SecureRig(plain, channel, tmp_path)
+def secure(ident: SecurityLayout, channel: str, tmp_path: Path) -> Iterator[SecureRig]:
+    rig = SecureRig(ident, channel, tmp_path)
     try:
         yield rig
     finally:
@@ -488,8 +484,10 @@ def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
         t0 = time.monotonic()
         for name in ROBOT_COMMANDS:
             payload = b'{"q": [0.1, 0.1, 0.1, 10.0], "client": "ws1"}'
-            assert _get(viewer, KEYS.robot_cmd(name), timeout_s=0.3) == [], name
-            assert list(viewer.get(KEYS.robot_cmd(name), payload=payload, timeout=0.3)) == []
+            for user in ("viewer", "ws1"):  # its own name, and the operator's
+                key = KEYS.robot_cmd(name, user)
+                assert _get(viewer, key, timeout_s=0.3) == [], key
+                assert list(viewer.get(key, payload=payload, timeout=0.3)) == [], key
         obs = RobotClient(viewer, client_id="viewer", timeout_s=0.5)
         with pytest.raises(NotRunningError, match="not permitted"):
             obs.stop()
@@ -498,9 +496,20 @@ def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
             sent = {t for _, _, t in rpdo_frames(secure.recorder.since(t0), ax.drive.node_id)}
             assert sent <= {ax.drive.target_counts}
         assert ctrl.mode is RobotMode.ENABLED
-        # error replies pass the ACL too (reply_err on the command key)
-        replies = list(ws1.get(KEYS.robot_cmd("move_joints"), payload=b"\xff", timeout=3.0))
+        # error replies pass the ACL too (reply_err on the caller's own key)
+        replies = list(ws1.get(KEYS.robot_cmd("move_joints", "ws1"), payload=b"\xff", timeout=3.0))
         assert len(replies) == 1 and replies[0].err is not None
+        # an operator cannot speak in another's name: ws1 on ws2's chunk gets nothing
+        assert _get(ws1, KEYS.robot_cmd("stop", "ws2"), timeout_s=0.3) == []
+        # a second operator: authenticated, but the robot is ws1's until an explicit takeover
+        ws2 = RobotClient(secure.session("ws2"), client_id="ws2", timeout_s=5.0)
+        with pytest.raises(NotPermittedError, match="commanded by 'ws1'"):
+            ws2.move_joints(goal)
+        assert ws2.take_control("test: ws2 relieves ws1").state.commander == "ws2"
+        time.sleep(0.6)  # audit flush
+        audit = read_audit(secure.config.audit.path)
+        who = {r["details"].get("client") for r in audit if r["kind"] in ("command", "takeover")}
+        assert who == {"ws1", "ws2"}  # the names the ACL verified, nothing else
         alive = [
             str(x.ok.key_expr)
             for x in viewer.liveliness().get(ALIVE_ALL, timeout=2.0)
@@ -596,7 +605,7 @@ def test_service_enforces_even_if_the_client_drops_its_own_acl(
     """The client's ACL is self-restraint only: a hostile workstation or observer that disables
     it is still held to its rights by the services' ACL."""
     rprobe, gprobe, _ = services
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     with _custom_session(ident, "ws1", access_control__enabled=False) as ws1:
         time.sleep(SETTLE_S)
         assert len(_get(ws1, ck.robot_cmd("stop", "ws1"), timeout_s=3.0)) == 1
@@ -623,7 +632,7 @@ def test_client_mode_with_good_credentials_connects(
     ident: SecurityLayout, robot_only: Probe
 ) -> None:
     """Control for the client-mode refusals: the same session with the right credentials opens."""
-    ck = CommandKeys("sim", KeyScheme.IDENTITY)
+    ck = CommandKeys("sim")
     with _custom_session(ident, "ws1", mode="client", connect__endpoints=[_robot_ep(ident)]) as s:
         assert len(_get(s, ck.robot_cmd("state", "ws1"), timeout_s=3.0)) == 1
     assert robot_only.seen == [ck.robot_cmd("state", "ws1")]

@@ -61,7 +61,8 @@ def _start(rig: StackRig, req: ValidateRequest, settings: ValidationSettings | N
     gj = GuidanceJobs(g.config, g.robot, g.frames, g.kinematics, g.store, g.current_depth)
     jobs: JobRunner = g.jobs
     job = jobs.start(
-        "validate", lambda ctx: run_validation(ctx, gj, g.store, rig.probe_world, req, settings)
+        "validate", lambda ctx: run_validation(ctx, gj, g.store, rig.probe_world, req, settings),
+        "ws1",  # the rig's robot client, which commands the robot
     )
     return job.id
 
@@ -70,7 +71,7 @@ def _wait(rig: StackRig, job_id: str, timeout_s: float) -> JobStatus:
     deadline = time.monotonic() + timeout_s
     while True:
         st = call(
-            rig.session, K.guidance_cmd("jobs"), JobRequest(job_id=job_id), JobsReply, 5.0
+            rig.session, K.guidance_cmd("jobs", "ws1"), JobRequest(job_id=job_id), JobsReply, 5.0
         ).jobs[0]
         if st.progress.state is not JobState.RUNNING:
             return st
@@ -84,6 +85,7 @@ def test_validation_on_the_simulator_writes_a_sane_report(rig: StackRig, tmp_pat
     calibrate = parse_plan(
         {
             "name": "calibrate",
+            "client": "ws1",  # the rig's robot client, which commands the robot
             "steps": [
                 {"do": "calibrate_probe", "n_poses": 10},
                 {"do": "scene", "scene": "stylet"},

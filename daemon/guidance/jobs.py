@@ -80,9 +80,19 @@ JobFn = Callable[[JobContext], dict[str, Any]]
 
 
 class JobRunner:
-    def __init__(self, publish: Callable[[Job], None], stop_robot: Callable[[str], None]) -> None:
+    """Runs one job at a time on its own thread. ``authorize(client, kind)`` (if given) runs
+    before a job starts and raises when ``client`` may not start it (e.g. it does not command
+    the robot)."""
+
+    def __init__(
+        self,
+        publish: Callable[[Job], None],
+        stop_robot: Callable[[str], None],
+        authorize: Callable[[str, str], None] | None = None,
+    ) -> None:
         self._publish = publish
         self._stop_robot = stop_robot
+        self._authorize = authorize
         self._lock = threading.Lock()
         self._jobs: dict[str, Job] = {}
         self._order: list[str] = []
@@ -101,6 +111,8 @@ class JobRunner:
         return self.cancel(job.id)
 
     def start(self, kind: str, fn: JobFn, client: str = "anonymous") -> Job:
+        if self._authorize is not None:
+            self._authorize(client, kind)
         with self._lock:
             busy = next((j for j in self._jobs.values() if j.state is JobState.RUNNING), None)
             if busy is not None:

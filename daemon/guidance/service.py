@@ -19,6 +19,7 @@ from zenoh import ext as zext
 
 from daemon.config import RobotConfig
 from daemon.guidance.frames import FrameSource, png_bytes
+from daemon.guidance.handeye_job import start_handeye_job
 from daemon.guidance.jobs import Job, JobRunner
 from daemon.guidance.probe_job import ProbeCalibrationJob
 from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
@@ -29,9 +30,16 @@ from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
 from protocol.client import RobotClient
 from protocol.codec import encode, encoding_of
-from protocol.errors import BusyError, InvalidArgumentError, NotFoundError, TrusbotError
+from protocol.errors import (
+    BusyError,
+    InvalidArgumentError,
+    NotFoundError,
+    NotPermittedError,
+    TrusbotError,
+)
 from protocol.keys import Keys
 from protocol.messages import (
+    CalibrateHandEyeRequest,
     CalibrateNeedleRequest,
     CalibrateProbeRequest,
     CalibrationReply,
@@ -101,11 +109,11 @@ class GuidanceService:
         self._stack.callback(self.frames.close)
         self.store = CalibrationStore(g.storage_dir)
         self.kinematics = kinematics_from_config(self.config)
-        self.jobs = JobRunner(self._publish_job, self._stop_robot)
+        self.jobs = JobRunner(self._publish_job, self._stop_robot, self._authorize_job)
         self._stack.callback(self.jobs.join)
         server = CommandServer(session, self._commands(), on_error=self._rejected)
         self._stack.callback(server.close)
-        prefix = self.keys.guidance_cmd("x").rsplit("/", 1)[0]
+        prefix = self.keys.guidance_cmd_base("x").rsplit("/", 1)[0]
         server.add_catch_all(prefix + "/**", {c.key for c in self._commands()})
         token = session.liveliness().declare_token(self.keys.alive("guidance"))
         self._stack.callback(token.undeclare)
@@ -159,6 +167,18 @@ class GuidanceService:
                 encoding=encoding_of(JobProgress),
             )
 
+    def _authorize_job(self, client: str, kind: str) -> None:
+        """A job moves the robot as this service (a delegate of the robot's commander), so only
+        the robot's commander, or anyone while no one commands it, may start one."""
+        assert self.robot is not None
+        commander = self.robot.state().commander
+        if commander is not None and commander != client:
+            raise NotPermittedError(
+                f"cannot start {kind}: the robot is commanded by {commander!r}; "
+                "take_control first (it is logged)",
+                {"commander": commander, "client": client},
+            )
+
     def _stop_robot(self, why: str) -> None:
         assert self.robot is not None
         log.warning("stopping the robot: %s", why)
@@ -180,7 +200,7 @@ class GuidanceService:
         log.warning("rejected %s: %s", key, err)
 
     def _commands(self) -> list[Command]:
-        k = self.keys.guidance_cmd
+        k = self.keys.guidance_cmd_base
 
         def frame(_r: EmptyRequest) -> FrameReply:
             assert self.frames is not None
@@ -202,6 +222,9 @@ class GuidanceService:
             )
             started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r), r.client)
             return JobReply(job=started.status())
+
+        def calibrate_handeye(r: CalibrateHandEyeRequest) -> JobReply:
+            return JobReply(job=start_handeye_job(self, r).status())
 
         def jobs(r: JobRequest) -> JobsReply:
             if r.job_id is not None:
@@ -281,6 +304,7 @@ class GuidanceService:
             Command(k("sim_scene"), SimSceneRequest, sim_scene),
             Command(k("validate"), ValidateRequest, validate),
             Command(k("calibrate_probe"), CalibrateProbeRequest, calibrate_probe),
+            Command(k("calibrate_handeye"), CalibrateHandEyeRequest, calibrate_handeye),
             Command(k("jobs"), JobRequest, jobs),
             Command(k("cancel"), JobRequest, cancel),
             Command(k("calibration"), CalibrationRequest, calibration),

@@ -33,11 +33,10 @@ import numpy as np
 
 from calib.kinematics import (
     JointLimitError,
-    JointLimits,
     UnreachablePoseError,
 )
 from daemon.config import RobotConfig
-from daemon.kinematics import kinematics_from_config
+from daemon.kinematics import robot_model_from_config
 from daemon.robot.events import EventSink
 from daemon.robot.trajectory import JointTrajectory
 from drivers.axis import Axis
@@ -52,6 +51,7 @@ from protocol.errors import (
     FaultError,
     InterlockError,
     InvalidArgumentError,
+    NotPermittedError,
     OutOfLimitsError,
     WrongStateError,
 )
@@ -176,7 +176,7 @@ class RobotController:
                     drive=drive,
                 )
             )
-        self.kinematics = kinematics_from_config(config)
+        self.kinematics = robot_model_from_config(config)  # [kinematics] model: trus4 | arm6
         self._setpoint = np.zeros(len(self.axes))
         self._loop_thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
 
@@ -527,16 +527,70 @@ class RobotController:
     # ================================================================= commands
     def client_gone(self, client: str) -> bool:
         """The dead-man: the liveliness token of ``client`` disappeared (crash, cable pulled).
-        If it commands the current motion, every drive quick-stops and STOPPED latches.
-        Returns whether a motion was stopped."""
+        If it commands the current motion, every drive quick-stops and STOPPED latches; if it
+        was the commander, no one is any more. Returns whether a motion was stopped."""
         with self._lock:
             m = self._motion
-            if m is None or m.client != client:
-                return False
+            released = self._commander == client
+            if released:
+                self._commander = None
+                self._generation += 1
+        if released:
+            self.events.emit("command", f"commander {client} gone: no one commands the robot",
+                             client=client)
+        if m is None or m.client != client:
+            return False
         self.events.emit("rejection", f"commander {client} vanished during {m.kind} "
                          f"{m.move_id}: stopping", client=client, move_id=m.move_id)
         self.stop(f"dead-man ({client} gone)")
         return True
+
+    # ------------------------------------------------------------- who commands
+    def _authorize(self, client: str, action: str) -> None:
+        """Only the commander (or a delegate acting for it) may change what the robot does;
+        anyone may ``stop``. Call with the lock held."""
+        c = self._commander
+        if c is None or client == c or client in self.config.access.delegates:
+            return
+        raise NotPermittedError(
+            f"cannot {action}: the robot is commanded by {c!r}; "
+            "take_control first (it is logged)",
+            {"commander": c, "client": client},
+        )
+
+    def _take_charge(self, client: str) -> None:
+        """``client`` commands from now on (delegates act for the commander instead)."""
+        if client not in self.config.access.delegates and self._commander != client:
+            self._commander = client
+            self._generation += 1
+
+    def take_control(self, client: str, reason: str) -> RobotState:
+        """The explicit, logged takeover: ``client`` becomes the commander. A motion someone
+        else started is quick-stopped first (STOPPED, latched until clear_fault): the robot
+        never goes on with a motion for a commander that is no longer in charge."""
+        if client in self.config.access.delegates:
+            raise NotPermittedError(
+                f"{client!r} acts for the commander and cannot take control",
+                {"client": client},
+            )
+        with self._lock:
+            previous = self._commander
+            m = self._motion
+        if m is not None and m.client != client:
+            self.stop(f"takeover by {client}")
+        with self._lock:
+            self._commander = client
+            self._generation += 1
+            state = self._state_locked(time.monotonic())
+        self.events.emit(
+            "takeover",
+            f"{client} took control from {previous or 'no one'}: {reason}",
+            client=client,
+            previous=previous,
+            reason=reason,
+            stopped_move=m.move_id if m is not None and m.client != client else None,
+        )
+        return state
 
     def touch(self, client: str) -> None:
         """Any request from the commanding client renews its motion watchdog (safety 6)."""
@@ -573,6 +627,7 @@ class RobotController:
 
     def enable(self, client: str) -> RobotState:
         with self._lock:
+            self._authorize(client, "enable")
             self._require(RobotMode.DISABLED, action="enable")
             self._set_mode(RobotMode.STARTING, f"enabling for {client}")
         self.events.emit("command", f"enable by {client}", client=client)
@@ -605,11 +660,12 @@ class RobotController:
             self._setpoint = np.array([ax.position() or 0.0 for ax in self.axes])
             if self._mode is RobotMode.STARTING:
                 self._set_mode(RobotMode.ENABLED, f"enabled by {client}")
-                self._commander = client
+                self._take_charge(client)
             return self._state_locked(time.monotonic())
 
     def disable(self, client: str) -> RobotState:
         with self._lock:
+            self._authorize(client, "disable")
             self._require(RobotMode.ENABLED, RobotMode.DISABLED, action="disable")
             for ax in self.axes:
                 ax.drive.command(int(Controlword.DISABLE_VOLTAGE))
@@ -621,6 +677,7 @@ class RobotController:
     def clear_fault(self, client: str) -> RobotState:
         """Leave FAULT or STOPPED explicitly (never automatic): reset drive faults, to DISABLED."""
         with self._lock:
+            self._authorize(client, "clear_fault")
             self._require(RobotMode.FAULT, RobotMode.STOPPED, action="clear_fault")
         self.events.emit("command", f"clear_fault by {client}", client=client)
         limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
@@ -645,6 +702,8 @@ class RobotController:
 
     def set_interlock(self, client: str, needle_inserted: bool) -> RobotState:
         with self._lock:
+            if not needle_inserted:  # anyone may set it (it only refuses motion); clearing not
+                self._authorize(client, "clear the needle-inserted interlock")
             was = self._interlocks.needle_inserted
             self._interlocks = Interlocks(needle_inserted=needle_inserted)
             self._generation += 1
@@ -696,6 +755,7 @@ class RobotController:
     ) -> tuple[RobotState, int, float]:
         goal = self._check_goal(client, "move_joints", q)  # safety 1
         with self._lock:
+            self._authorize(client, "move")
             self._require(RobotMode.ENABLED, action="move")
             if not all(ax.homed for ax in self.axes):  # safety 9
                 unhomed = [ax.name for ax in self.axes if not ax.homed]
@@ -719,7 +779,7 @@ class RobotController:
                 self._move_seq, "move", goal, traj, now, client, watchdog_s, now + watchdog_s
             )
             self._last_step = (start.copy(), now)
-            self._commander = client
+            self._take_charge(client)
             self._set_mode(RobotMode.MOVING, f"move {self._move_seq} by {client}")
             state = self._state_locked(now)
         self.events.emit(
@@ -736,9 +796,8 @@ class RobotController:
     ) -> tuple[RobotState, int, float]:
         lower = tuple(ax.lower for ax in self.axes)
         upper = tuple(ax.upper for ax in self.axes)
-        limits = JointLimits(lower=lower, upper=upper)  # type: ignore[arg-type]
         try:
-            q = self.kinematics.ik(np.asarray(T_R_P), q_ref=self._setpoint, limits=limits)
+            q = self.kinematics.ik(np.asarray(T_R_P), self._setpoint, lower, upper)
         except UnreachablePoseError as exc:
             raise OutOfLimitsError(f"pose unreachable: {exc}", {"field": "T_R_P"}) from None
         except JointLimitError as exc:
@@ -754,6 +813,7 @@ class RobotController:
             ax.name for ax in self.axes if self._joint_cfg(ax.name).homing_method in (17, 18)
         ]
         with self._lock:
+            self._authorize(client, "home")
             self._require(RobotMode.ENABLED, action="home")
             if self._interlocks.needle_inserted and moving_methods:
                 raise InterlockError(
@@ -774,7 +834,7 @@ class RobotController:
                 now + watchdog_s,
             )
             self._motion = m
-            self._commander = client
+            self._take_charge(client)
             self._set_mode(RobotMode.HOMING, f"home {m.move_id} by {client}")
             state = self._state_locked(now)
         self.events.emit("command", f"home {m.move_id} by {client}", client=client)
@@ -912,7 +972,7 @@ class RobotController:
                 duration_s=dur,
             )
         T = None
-        if len(positions) == 4 and all(math.isfinite(p) for p in positions):
+        if len(positions) == self.kinematics.n_joints and all(math.isfinite(p) for p in positions):
             T = self.kinematics.fk(np.array(positions)).tolist()
         # Built from the service's own values: constructed without re-validation (hot path).
         return RobotState.model_construct(

@@ -37,6 +37,7 @@ from protocol.messages import (
     MovePoseRequest,
     RobotState,
     SetInterlockRequest,
+    TakeControlRequest,
 )
 from protocol.zenoh_config import open_session
 
@@ -79,7 +80,7 @@ class RobotService:
         server = CommandServer(session, commands, on_error=self._rejected)
         self.server = server
         server.add_catch_all(
-            self.keys.robot_cmd("x").rsplit("/", 1)[0] + "/**", {c.key for c in commands}
+            self.keys.robot_cmd_base("x").rsplit("/", 1)[0] + "/**", {c.key for c in commands}
         )
         self._stack.callback(server.close)
         self._state_pub = zext.declare_advanced_publisher(
@@ -123,7 +124,12 @@ class RobotService:
 
     def _rejected(self, key: str, err: TrusbotError) -> None:
         if self.controller is not None:
-            self.controller.events.emit("rejection", f"{key}: {err}", key=key, code=err.code.value)
+            # the caller is the key's last chunk (.../cmd/<name>/<caller>), when it has one
+            parts = key.split("/")
+            caller = parts[-1] if len(parts) >= 2 and parts[-3:-2] == ["cmd"] else None
+            self.controller.events.emit(
+                "rejection", f"{key}: {err}", key=key, code=err.code.value, client=caller
+            )
 
     def _publish_state(self) -> None:
         period = 1.0 / self.config.loop.state_publish_hz
@@ -137,7 +143,7 @@ class RobotService:
                 log.exception("state publish failed")
 
     def _commands(self, ctrl: RobotController) -> list[Command]:
-        k = self.keys.robot_cmd
+        k = self.keys.robot_cmd_base
 
         def reply(
             name: str,
@@ -182,6 +188,10 @@ class RobotService:
         def set_interlock(r: SetInterlockRequest) -> CommandReply:
             return reply("set_interlock", ctrl.set_interlock(r.client, r.needle_inserted))
 
+        def take_control(r: TakeControlRequest) -> CommandReply:
+            return reply("take_control", ctrl.take_control(r.client, r.reason),
+                         f"{r.client} commands the robot")
+
         def touched(fn):  # type: ignore[no-untyped-def]
             def run(r):  # type: ignore[no-untyped-def]
                 ctrl.touch(r.client)  # any request of the commander renews its watchdog
@@ -199,6 +209,7 @@ class RobotService:
             Command(k("move_joints"), MoveJointsRequest, move_joints),
             Command(k("move_pose"), MovePoseRequest, move_pose),
             Command(k("set_interlock"), SetInterlockRequest, set_interlock),
+            Command(k("take_control"), TakeControlRequest, take_control),
         ]
         return [Command(c.key, c.request_model, touched(c.fn)) for c in commands]
 

@@ -3,12 +3,9 @@
 refuses an unprotected non-loopback configuration. See docs/security.md."""
 
 from daemon.security.acl import (
-    GUIDANCE_COMMANDS,
     CommandKeys,
     Identity,
-    KeyScheme,
     Role,
-    caller_of,
     client_acl,
     service_acl,
 )
@@ -26,6 +23,7 @@ from daemon.security.init import (
     SecurityLayout,
     init_security,
 )
+from protocol.keys import GUIDANCE_COMMANDS, caller_of
 
 __all__ = [
     "DEFAULT_ENDPOINTS",
@@ -34,7 +32,6 @@ __all__ = [
     "Identity",
     "IdentityFiles",
     "InsecureConfigError",
-    "KeyScheme",
     "Role",
     "SecurityInitError",
     "SecurityLayout",

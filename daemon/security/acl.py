@@ -13,9 +13,6 @@ zenoh's ACL matches by inclusion, so ``.../cmd/move_joints/*`` (a superset) or
 ``.../cmd/move_joints/ws2`` (another user's chunk) is denied silently. The identity a service
 reads from the key is therefore one the ACL has verified.
 
-``KeyScheme.PLAIN`` keeps today's keys (``.../cmd/<name>``, no identity): the ACL still decides
-who may send which command, but the ``client`` field of a request is then unverified.
-
 Where rules live: zenoh enforces the ACL of the instance that receives (ingress) or sends
 (egress) a message. The service's config is the one that protects the robot; the configs of the
 workstations and observers carry the same rights seen from their side (defence in depth and a
@@ -30,24 +27,13 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
-from protocol.keys import ROBOT_COMMANDS, Keys, check_chunk
+from protocol.keys import GUIDANCE_COMMANDS, ROBOT_COMMANDS, Keys, check_chunk
 
-GUIDANCE_COMMANDS: tuple[str, ...] = (
-    "calibrate_probe",
-    "calibrate_needle",
-    "calibrate_handeye",
-    "scan",
-    "target",
-    "validate",
-    "jobs",
-    "cancel",
-    "calibration",
-    "frame",
+ROBOT_COMMANDS_FOR_GUIDANCE: tuple[str, ...] = tuple(
+    n for n in ROBOT_COMMANDS if n != "take_control"
 )
-"""The guidance service's commands (DESIGN.md's list plus ``frame``); belongs in protocol/keys."""
-
-ROBOT_COMMANDS_FOR_GUIDANCE: tuple[str, ...] = ROBOT_COMMANDS
-"""The guidance service drives scans and targeting, so it may send every robot command."""
+"""The guidance service drives scans and targeting for the robot's commander, so it may send
+every robot command but ``take_control`` (a delegate never commands on its own)."""
 
 
 class Role(StrEnum):
@@ -64,13 +50,6 @@ class Role(StrEnum):
 SERVICE_ROLES = (Role.ROBOT, Role.GUIDANCE)
 
 
-class KeyScheme(StrEnum):
-    IDENTITY = "identity"
-    """``.../cmd/<name>/<user>``: the caller's verified name is in the key (the target)."""
-    PLAIN = "plain"
-    """``.../cmd/<name>``: today's services; who may command is enforced, who did is not."""
-
-
 @dataclass(frozen=True)
 class Identity:
     """One authenticated principal: its user name is also its certificate common name."""
@@ -84,53 +63,27 @@ class Identity:
 
 @dataclass(frozen=True)
 class CommandKeys:
-    """Command keys of one system under a key scheme."""
+    """Command keys of one system (``.../cmd/<name>/<user>``, served on ``.../cmd/<name>/*``)."""
 
     system: str = "sim"
-    scheme: KeyScheme = KeyScheme.IDENTITY
     keys: Keys = field(init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "keys", Keys(self.system))
 
-    def _with_user(self, base: str, user: str) -> str:
-        if self.scheme is KeyScheme.PLAIN:
-            return base
-        return f"{base}/{check_chunk(user, 'user')}"
-
-    def _queryable(self, base: str) -> str:
-        return base if self.scheme is KeyScheme.PLAIN else f"{base}/*"
-
     def robot_cmd(self, name: str, user: str) -> str:
         """The key ``user`` queries to send robot command ``name``."""
-        return self._with_user(self.keys.robot_cmd(name), user)
+        return self.keys.robot_cmd(name, user)
 
     def robot_queryable(self, name: str) -> str:
         """The key the robot service declares its queryable for ``name`` on."""
-        return self._queryable(self.keys.robot_cmd(name))
+        return self.keys.robot_cmd_base(name) + "/*"
 
     def guidance_cmd(self, name: str, user: str) -> str:
-        return self._with_user(self.keys.guidance_cmd(name), user)
+        return self.keys.guidance_cmd(name, user)
 
     def guidance_queryable(self, name: str) -> str:
-        return self._queryable(self.keys.guidance_cmd(name))
-
-
-def caller_of(key: str, command_key: str) -> str | None:
-    """The user chunk of a query ``key`` on ``command_key``'s ``/*`` queryable, or None.
-
-    ``caller_of(".../robot/cmd/stop/ws1", ".../robot/cmd/stop") == "ws1"``; a key that is not
-    exactly one plain chunk below ``command_key`` (a wildcard, a deeper key) gives None, and the
-    service must then refuse the query.
-    """
-    prefix = command_key + "/"
-    if not key.startswith(prefix):
-        return None
-    user = key[len(prefix) :]
-    try:
-        return check_chunk(user, "user")
-    except ValueError:
-        return None
+        return self.keys.guidance_cmd_base(name) + "/*"
 
 
 # ---------------------------------------------------------------------------------------------

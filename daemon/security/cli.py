@@ -9,7 +9,6 @@ from typing import Annotated
 
 import typer
 
-from daemon.security.acl import KeyScheme
 from daemon.security.init import SecurityInitError, init_security
 
 security_app = typer.Typer(help="Certificates, passwords and access control.", no_args_is_help=True)
@@ -36,12 +35,6 @@ def init_cmd(
     observer: Annotated[
         list[str] | None, typer.Option(help="Observer identity (repeatable).")
     ] = None,
-    plain_keys: Annotated[
-        bool,
-        typer.Option(
-            help="Rules for today's keys (.../cmd/<name>) instead of .../cmd/<name>/<user>."
-        ),
-    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace the keys in a non-empty DIR.")] = False,
 ) -> None:
     """Write a private CA, per-identity certificates, passwords and zenoh configs into DIR."""
@@ -52,7 +45,6 @@ def init_cmd(
             endpoints={"robot": robot, "guidance": guidance},
             operators=tuple(operator or ["ws1"]),
             observers=tuple(observer if observer is not None else ["viewer"]),
-            scheme=KeyScheme.PLAIN if plain_keys else KeyScheme.IDENTITY,
             overwrite=overwrite,
         )
     except SecurityInitError as exc:

@@ -22,18 +22,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from daemon.security.acl import CommandKeys, Identity, KeyScheme, Role, client_acl, service_acl
+from daemon.security.acl import CommandKeys, Identity, Role, client_acl, service_acl
 from daemon.security.check import endpoint_host
 from daemon.security.pki import create_authority, issue_certificate, write_private
 from protocol.keys import check_chunk
+from protocol.zenoh_config import LEASE_MS
 
 DEFAULT_ENDPOINTS: Mapping[str, str] = {
     "robot": "tls/127.0.0.1:7447",
     "guidance": "tls/127.0.0.1:7448",
 }
-LEASE_MS = 2000
-"""zenoh link lease: a vanished peer (crash, cable) is declared gone within about this time,
-which bounds how late the robot service sees a workstation's liveliness token disappear."""
 
 
 class SecurityInitError(ValueError):
@@ -57,7 +55,6 @@ class SecurityLayout:
 
     directory: Path
     system: str
-    scheme: KeyScheme
     endpoints: Mapping[str, str]
     ca_certificate: Path
     identities: Mapping[str, IdentityFiles]
@@ -123,7 +120,6 @@ def init_security(
     endpoints: Mapping[str, str] | None = None,
     operators: Sequence[str] = ("ws1",),
     observers: Sequence[str] = ("viewer",),
-    scheme: KeyScheme = KeyScheme.IDENTITY,
     lease_ms: int = LEASE_MS,
     overwrite: bool = False,
 ) -> SecurityLayout:
@@ -157,7 +153,7 @@ def init_security(
         *(Identity(n, Role.OPERATOR) for n in operators),
         *(Identity(n, Role.OBSERVER) for n in observers),
     ]
-    ck = CommandKeys(system, scheme)
+    ck = CommandKeys(system)
     hosts = sorted({endpoint_host(ep)[1] for ep in eps.values()})
     ca = create_authority(root / "ca")
     passwords = {i.name: secrets.token_urlsafe(24) for i in idents}
@@ -200,8 +196,8 @@ def init_security(
         )
         header = (
             f"// zenoh config of {ident.name!r} (role {ident.role.value}), system {system!r},\n"
-            f"// key scheme {scheme.value!r}; written by `trusbot security init`. Contains a\n"
-            "// password: keep it mode 0600 and on this identity's machine only.\n"
+            "// command keys .../cmd/<name>/<user>; written by `trusbot security init`.\n"
+            "// Contains a password: keep it mode 0600 and on this identity's machine only.\n"
         )
         config = d / "zenoh.json5"
         write_private(config, (header + json.dumps(conf, indent=2) + "\n").encode())
@@ -216,7 +212,7 @@ def init_security(
         )
     manifest = {
         "system": system,
-        "key_scheme": scheme.value,
+        "key_scheme": "identity",
         "endpoints": eps,
         "ca_certificate": str(ca.paths.certificate),
         "identities": [
@@ -225,4 +221,4 @@ def init_security(
         ],
     }
     (root / "security.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return SecurityLayout(root, system, scheme, eps, ca.paths.certificate, out)
+    return SecurityLayout(root, system, eps, ca.paths.certificate, out)
