@@ -1,7 +1,7 @@
 """Bench of the fixed-probe hand-eye calibration (calib.handeye) on simulated images; prints ONE
 JSON object.
 
-Run: ``uv run python bench/handeye.py [--runs N] [--seed S] [--depth D]``.
+Run: ``uv run python bench/handeye.py [--runs N] [--seed S] [--depth D] [--online]``.
 
 Per seeded run: the fixed TRUS probe model's image plane is placed horizontally ~120 mm above a
 UR5-sized arm's base (random position ±20 mm, tilts ±5°, in-plane turn 175° ± 10°); the arm's
@@ -16,6 +16,13 @@ Methods, on the same data and initial guess:
   rejected steps, the paper's stop rules);
 - ``scipy_lm``: the baseline, scipy.optimize.least_squares(method="lm", 2-point numeric
   Jacobian, x_scale="jac") of the same model (calib.handeye.predict), default tolerances.
+
+With ``--online`` the report also has ``online_job``: the ``calibrate_handeye`` guidance job on
+the whole simulated fixed-probe system in this process (daemon/sim_arm6.toml: six simulated
+CiA 402 drives, the robot service's arm6 model, the guidance service and the fixed-probe world
+of simulators/fixed_probe_world.py, whose probe is 3-4 mm / 2-2.5° off the nominal and whose
+scales are 3 % off): per-parameter errors vs truth next to the job's σ, fit and validation
+reprojection errors, the job's duration.
 
 Errors vs the simulator's truth: position |Δᴾd_PO0| mm, orientation = angle of R_estᵀR_true
 (deg), scales max |Δk/k| %; reprojection (measured − predicted, as the paper reports them) on
@@ -147,11 +154,126 @@ def _summ(runs: list[dict[str, Any]], path: tuple[str, ...]) -> dict[str, float]
     return {"mean": float(a.mean()), "max": float(a.max())}
 
 
+def _online_job(seed: int) -> dict[str, Any]:
+    """Run ``calibrate_handeye`` on the in-process simulated fixed-probe system (see above)."""
+    import socket
+    import tempfile
+    import tomllib
+    from contextlib import ExitStack
+    from pathlib import Path
+
+    from daemon.config import RobotConfig, parse_config
+    from daemon.handeye_files import HandEyeCalibration
+    from daemon.launch import prepare_sim_probe, start_guidance
+    from daemon.robot.service import RobotService
+    from protocol.client import RobotClient, call
+    from protocol.keys import Keys
+    from protocol.messages import (
+        CalibrateHandEyeRequest,
+        JobReply,
+        JobRequest,
+        JobsReply,
+        JobState,
+        RobotMode,
+    )
+    from protocol.zenoh_config import ZenohSettings, open_session
+    from simulators.fixed_probe_world import SimFixedProbeWorld
+    from simulators.robot_world import SimRobotWorld
+
+    def port() -> int:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            return int(sk.getsockname()[1])
+
+    toml = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"
+    data = parse_config(tomllib.loads(toml.read_text()), str(toml)).model_dump(mode="python")
+    tmp = Path(tempfile.mkdtemp(prefix="trusbot-bench-handeye-"))
+    rp, gp = port(), port()
+    data["can"]["channel"] = f"bench-handeye-{os.getpid()}"
+    data["audit"]["path"] = tmp / "audit.jsonl"
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{rp}"]
+    # all in one process: heartbeats as in tests/arm6_rig.py (trusbot up runs guidance apart)
+    data["drive"]["heartbeat_ms"], data["drive"]["master_timeout_ms"] = 1000, 4000
+    data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{gp}"]
+    data["guidance"]["zenoh"]["connect"] = [f"tcp/127.0.0.1:{rp}"]
+    data["guidance"]["storage_dir"] = tmp / "guidance"
+    data["sim"]["seed"] = seed + 1
+    cfg = RobotConfig.model_validate(data)
+    keys, me = Keys(cfg.system.name), "bench"
+    with ExitStack() as stack:
+        world = prepare_sim_probe(cfg)
+        assert isinstance(world, SimFixedProbeWorld)
+        drives = stack.enter_context(SimRobotWorld(cfg))
+        robot_svc = stack.enter_context(RobotService(cfg))
+        assert robot_svc.session is not None
+        drives.publish_truth(robot_svc.session, robot_svc.keys)
+        start_guidance(stack, cfg, sim=True, world=world)
+        session = stack.enter_context(open_session(ZenohSettings(
+            connect=list(cfg.zenoh.listen + cfg.guidance.zenoh.listen))))
+        robot = RobotClient(session, client_id=me)
+        deadline = time.monotonic() + 20.0
+        while robot.state().mode is not RobotMode.DISABLED:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the robot service did not come up")
+            time.sleep(0.05)
+        robot.enable()
+        r = robot.home()
+        assert r.move_id is not None
+        robot.wait_motion(r.move_id, timeout_s=20.0)
+        t0 = time.monotonic()
+        job = call(session, keys.guidance_cmd("calibrate_handeye", me),
+                   CalibrateHandEyeRequest(client=me, seed=seed), JobReply, 5.0).job
+        job_id = job.progress.job_id
+        while True:
+            st = call(session, keys.guidance_cmd("jobs", me), JobRequest(job_id=job_id),
+                      JobsReply, 5.0).jobs[0]
+            if st.progress.state is not JobState.RUNNING:
+                break
+            time.sleep(0.2)
+        duration = time.monotonic() - t0
+        if st.progress.state is not JobState.DONE or st.result is None:
+            raise RuntimeError(f"calibrate_handeye {st.progress.state.value}: {st.error}")
+        truth = world.truth_params()
+    cal = HandEyeCalibration.model_validate(st.result["calibration"])
+    est = cal.params()
+    e = est.vector() - truth.vector()
+    names = ("x_O0", "y_O0", "z_O0", "rx", "ry", "rz", "kx", "ky")
+    per = {}
+    for i, n in enumerate(names):
+        std = cal.parameters[n].std
+        if n in ("rx", "ry", "rz"):
+            per[n + "_deg"] = {"error": math.degrees(float(e[i])),
+                               "std": None if std is None else math.degrees(std)}
+        else:
+            per[n] = {"error": float(e[i]), "std": std}
+    fit, val = cal.fit, cal.validation
+    prov = st.result["provenance"]
+
+    def summ(x: Any) -> dict[str, float]:
+        return {"mean_abs_mm": float(np.mean(x.mean_abs_mm)), "max_abs_mm": max(x.max_abs_mm),
+                "mean_norm_mm": x.mean_norm_mm, "max_norm_mm": x.max_norm_mm,
+                "mean_px": x.mean_norm_px, "max_px": x.max_norm_px, "rms_px": x.rms_px}
+
+    return {
+        "poses": {"fit": fit.n, "validation": 0 if val is None else val.n,
+                  "missed": len(prov["missed_poses"])},
+        "errors": _param_errors(est, truth),
+        "parameters": per,
+        "fit": summ(fit),
+        "validation": None if val is None else summ(val),
+        "iterations": cal.iterations,
+        "job_duration_s": duration,
+        "depth_mm": prov["depth_mm"],
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--depth", type=float, default=60.0, help="depth setting, mm")
+    ap.add_argument("--online", action="store_true",
+                    help="also run the calibrate_handeye job on the simulated system (~40 s)")
     args = ap.parse_args()
     arm, probe = Arm6(tip_offset_mm=300.0), ProbeModel()
     runs = [_one_run(args.seed + i, args.depth, arm, probe) for i in range(args.runs)]
@@ -179,6 +301,8 @@ def main() -> None:
     report["gauss_newton"]["predicted_std"] = {
         k: _summ(runs, ("gauss_newton", "predicted_std", k))
         for k in ("position_mm", "angle_deg", "scale_pct")}
+    if args.online:
+        report["online_job"] = _online_job(args.seed)
     print(json.dumps(report))
 
 

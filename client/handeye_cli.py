@@ -3,6 +3,9 @@ calibration (Vitrani & Morel) and its direct / inverse models, from files.
 
 * ``calib OBS.json --out CAL.json``: solve (docs/handeye-observations.schema.json); CAL.json is
   never overwritten;
+CAL.json may also be a stored calibration of the guidance service
+(``var/guidance/calibrations/handeye/<id>.json``, written by ``trusbot calibrate handeye``).
+
 * ``predict CAL.json --pose POSE.json``: where the instrument crosses the image, (u, v) px, for
   an end-effector pose ``T_0_6`` (a 4x4 list, or ``{"T_0_6": 4x4}``);
 * ``reach CAL.json --u U --v V [--tip-beyond MM]``: the arm's joints (degrees) that put the
@@ -80,8 +83,13 @@ def _fail(exc: TrusbotError, path: Path | None = None) -> None:
 
 
 def _load_cal(path: Path) -> HandEyeCalibration:
+    """A CAL.json, or a stored calibration of the guidance service (``calibrations/handeye/
+    <id>.json``: ``{"id", "kind": "handeye", "result": CAL.json, ...}``)."""
     try:
-        return load_calibration(json.loads(_read(path)))
+        data = json.loads(_read(path))
+        if isinstance(data, dict) and data.get("kind") == "handeye" and "result" in data:
+            data = data["result"]
+        return load_calibration(data)
     except json.JSONDecodeError as exc:
         err_console.print(f"{path}: (document): invalid JSON: {exc.msg} at line {exc.lineno}",
                           markup=False, highlight=False)

@@ -42,6 +42,9 @@ class SimRobotWorld:
                     channel=cfg.can.channel,
                     seed=cfg.sim.seed * 1000 + i,
                     encoder_noise_counts=cfg.sim.encoder_noise_counts,
+                    # the robot stands at its home position when switched on: homing by
+                    # method 35/37 ("here is home") then makes measured = true positions
+                    position_counts=j.home_position * j.to_internal * j.counts_per_unit,
                 )
                 self._stack.callback(drive.close)
                 self.drives[j.name] = drive
@@ -60,7 +63,8 @@ class SimRobotWorld:
         return self.drives[joint].truth()
 
     def true_joints(self) -> list[float]:
-        """True joint positions (rad, rad, rad, mm) from the motors' true continuous positions."""
+        """True joint positions (rad or mm, the config's joint order) from the motors' true
+        continuous positions."""
         out = []
         for j in self.config.joints:
             out.append(self.drives[j.name].truth().position_counts / j.counts_per_unit)
