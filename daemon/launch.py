@@ -23,9 +23,16 @@ log = logging.getLogger(__name__)
 def prepare_sim_probe(config: RobotConfig) -> object:
     """Build the simulated probe world (imports, speckle banks) BEFORE the robot service and
     the simulated drives start: heavy one-off work in the same process must not starve their
-    heartbeats (a 150 ms stall is a drive loss)."""
+    heartbeats (a 150 ms stall is a drive loss). An ``arm6`` system gets the fixed probe that
+    watches the arm's instrument rod (simulators/fixed_probe_world.py)."""
     from simulators.probe_world import SimProbeWorld
 
+    if config.kinematics.model == "arm6":
+        from simulators.fixed_probe_world import fixed_probe_world_from_config
+
+        fixed = fixed_probe_world_from_config(config)
+        fixed.render(0.0)  # warm the caches
+        return fixed
     world = SimProbeWorld(
         kinematics_from_config(config),
         scene=config.guidance.sim_scene,
@@ -45,10 +52,11 @@ def start_guidance(
 
     if not sim:
         return stack.enter_context(GuidanceService(config, None))
+    from simulators.fixed_probe_world import SimFixedProbeWorld
     from simulators.probe_world import SimProbeWorld
 
     probe = world if world is not None else prepare_sim_probe(config)
-    assert isinstance(probe, SimProbeWorld)
+    assert isinstance(probe, SimProbeWorld | SimFixedProbeWorld)
     stack.callback(probe.close)
     grabber = open_grabber("sim", render=probe.render, fps=config.guidance.grabber.fps)
     svc = stack.enter_context(GuidanceService(config, grabber))
@@ -83,7 +91,7 @@ def _wait_guidance(config: RobotConfig, timeout_s: float = 60.0) -> None:
     with open_session(settings) as s:
         while True:
             try:
-                call(s, Keys(config.system.name).guidance_cmd("frame"), EmptyRequest(),
+                call(s, Keys(config.system.name).guidance_cmd("frame", "launch"), EmptyRequest(),
                      FrameReply, 2.0)
                 return
             except (NotRunningError, NotFoundError):
@@ -131,6 +139,10 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
             log.info("guidance service up in process %s", child.pid)
         elif guidance:
             start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None)
+        if sim and robot and guidance and not demo:  # the browser workstation, own process
+            from workstation.launch import start_workstation
+
+            start_workstation(stack, config)
         if demo:
             from client.demo import run_demo
 
