@@ -28,6 +28,7 @@ from pathlib import Path
 
 import canopen
 
+from drivers.cia402 import decode_state
 from drivers.drive_api import (
     Cia402DriveBase,
     DriveLimits,
@@ -78,6 +79,7 @@ class Cia402Drive(Cia402DriveBase):
             self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
         network.add_node(self.node)
         self._tpdo1: tuple[int, int, int, float] | None = None
+        self._impossible_sw: int | None = None
         self._tpdo2: tuple[int, int] = (0, 0)
         self._last_heartbeat: float | None = None
         self._nmt_state: int | None = None
@@ -89,8 +91,18 @@ class Cia402Drive(Cia402DriveBase):
     # ----------------------------------------------------------------- receive side
     def _on_tpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
         sw, pos, mode = _TPDO1.unpack_from(bytes(data))
+        try:
+            decode_state(sw)
+            impossible = False
+        except ValueError:
+            impossible = True
+        now = time.monotonic()
         with self._lock:
-            self._tpdo1 = (sw, pos, mode, time.monotonic())
+            self._tpdo1 = (sw, pos, mode, now)
+            if impossible and self._impossible_sw is None:
+                # latched: the next TPDO must not hide from the control loop that this drive
+                # (or the bus) talked nonsense (safety 14); only an explicit clear forgets it
+                self._impossible_sw = sw
 
     def _on_tpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
         vel, ferr = _TPDO2.unpack_from(bytes(data))
@@ -119,7 +131,13 @@ class Cia402Drive(Cia402DriveBase):
                 return None
             sw, pos, mode, t = self._tpdo1
             vel, ferr = self._tpdo2
+            if self._impossible_sw is not None:
+                sw = self._impossible_sw
         return Feedback(sw, pos, mode, vel, ferr, t)
+
+    def clear_latched(self) -> None:
+        with self._lock:
+            self._impossible_sw = None
 
     def heartbeat_age(self, now: float | None = None) -> float | None:
         """Seconds since the drive's last heartbeat, None if none was ever seen."""

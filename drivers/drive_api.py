@@ -159,6 +159,8 @@ class Drive(Protocol):
 
     def fault_reset(self, timeout_s: float = 1.0) -> None: ...
 
+    def clear_latched(self) -> None: ...
+
     def set_mode(self, mode: Mode | int, timeout_s: float = 0.5) -> None: ...
 
     def start_homing(self) -> None: ...
@@ -314,6 +316,10 @@ class Cia402DriveBase(abc.ABC):
         if fb is None or fb.mono_time < t0:
             return None
         return fb.state
+
+    def clear_latched(self) -> None:  # noqa: B027 (a hook with a default: nothing latched)
+        """Forget a latched protocol error (an impossible statusword): only on an explicit
+        clear_fault. Transports that latch nothing keep this no-op."""
 
     def fault_reset(self, timeout_s: float = 1.0) -> None:
         """Explicit fault reset (rising edge of controlword bit 7), confirmed or raises."""

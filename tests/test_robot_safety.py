@@ -415,6 +415,18 @@ def test_bad_vector_length_refused(homed: Rig) -> None:
         homed.c.move_joints("test", [0.0, 0.0, 0.0], 1.0, 2.0)
 
 
+def test_14_an_impossible_statusword_is_not_hidden_by_the_next_good_one(homed: Rig) -> None:
+    """The garbage frame is followed at once by a well-formed one (as the drive's next TPDO
+    would be): the driver latches the impossible statusword, so the loop still faults."""
+    ax = next(a for a in homed.c.axes if a.name == "ry")
+    fb = ax.drive.feedback
+    assert fb is not None
+    node = 0x180 + homed.node("ry")
+    homed.recorder.send(node, struct.pack("<Hib", 0x1F57, fb.position_counts, 8))
+    homed.recorder.send(node, struct.pack("<Hib", fb.statusword, fb.position_counts, 8))
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+
+
 def test_14_impossible_statusword_faults_and_recovery_stays_typed(homed: Rig) -> None:
     # statusword 0x1F57 matches no CiA 402 state: a drive (or the bus) talking nonsense
     homed.recorder.send(0x180 + homed.node("ry"), struct.pack("<Hib", 0x1F57, 0, 8))

@@ -688,6 +688,8 @@ class RobotController:
             raise FaultError(f"cannot clear: {', '.join(silent)} still silent", {"joints": silent})
         try:
             for ax in self.axes:
+                ax.drive.clear_latched()  # a latched impossible statusword: read afresh below
+            for ax in self.axes:
                 st = ax.drive.state()
                 if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                     ax.drive.fault_reset()
