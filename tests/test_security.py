@@ -263,7 +263,9 @@ def test_guidance_commands_the_robot_under_its_own_name(
     with open_session(settings(ident, "ws2")) as ws2:
         time.sleep(SETTLE_S)
         assert _get(ws2, ck.robot_cmd("stop", "guidance")) == []  # not ws2's chunk
-    guidance_probe_session = zenoh.open(zenoh_config(settings(ident, "guidance", listen=[])))
+    conf = zenoh_config(settings(ident, "guidance"))
+    conf.insert_json5("listen/endpoints", "[]")  # a second guidance session: connect only
+    guidance_probe_session = zenoh.open(conf)
     with guidance_probe_session as g:
         time.sleep(SETTLE_S)
         replies = _get(g, ck.robot_cmd("move_joints", "guidance"), timeout_s=3.0)
@@ -636,3 +638,15 @@ def test_client_mode_with_good_credentials_connects(
     with _custom_session(ident, "ws1", mode="client", connect__endpoints=[_robot_ep(ident)]) as s:
         assert len(_get(s, ck.robot_cmd("state", "ws1"), timeout_s=3.0)) == 1
     assert robot_only.seen == [ck.robot_cmd("state", "ws1")]
+
+
+def test_a_config_files_endpoints_stand_unless_the_settings_give_their_own(
+    ident: SecurityLayout,
+) -> None:
+    raw = _raw_config(ident, "robot")
+    conf = zenoh_config(ZenohSettings(config_file=ident.config("robot")))
+    assert json.loads(conf.get_json("listen/endpoints")) == raw["listen"]["endpoints"]
+    conf = zenoh_config(ZenohSettings(config_file=ident.config("robot"),
+                                      listen=["tls/127.0.0.1:1"]))
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tls/127.0.0.1:1"]
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 2000
