@@ -39,7 +39,9 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync"]
 ROOT = Path(__file__).resolve().parents[1]
-IMG = ROOT / "docs" / "img"
+README_IMG = ROOT / "docs" / "img"
+"""Where the README's screenshots live: the test writes there with TRUSBOT_UPDATE_SCREENSHOTS=1
+(to refresh them), otherwise into its tmp_path, so a test run leaves the tree clean."""
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -182,9 +184,10 @@ def _browser() -> Any:
     return sync_playwright()
 
 
-def test_workstation_in_a_browser() -> None:
+def test_workstation_in_a_browser(tmp_path: Path) -> None:
     _require_chromium()  # a failure, never a skip: CI must install chromium
-    IMG.mkdir(parents=True, exist_ok=True)
+    img = README_IMG if os.environ.get("TRUSBOT_UPDATE_SCREENSHOTS") == "1" else tmp_path
+    img.mkdir(parents=True, exist_ok=True)
     with running_up() as up, open_session(ZenohSettings(connect=up.endpoints)) as session, \
             _browser() as pw:
         truth = Truth(session)
@@ -193,7 +196,7 @@ def test_workstation_in_a_browser() -> None:
             profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True,
             viewport={"width": 1400, "height": 1050})
         try:
-            _operator_flow(ctx, up, truth)
+            _operator_flow(ctx, up, truth, img)
             _observer_flow(ctx, up, truth)
             _disconnect_flow(ctx, up, truth)
         finally:
@@ -249,7 +252,7 @@ def _assert_advancing(values: list[float], what: str) -> None:
         f"{what} progress went backwards: {values}"
 
 
-def _operator_flow(ctx: Any, up: Up, truth: Truth) -> None:
+def _operator_flow(ctx: Any, up: Up, truth: Truth, img: Path) -> None:
     page = ctx.new_page()
     page_errors: list[str] = []
     page.on("pageerror", lambda e: page_errors.append(str(e)))
@@ -291,7 +294,7 @@ def _operator_flow(ctx: Any, up: Up, truth: Truth) -> None:
 
     def screenshot_mid_scan(v: float) -> None:
         if not shot["done"] and 0.3 < v < 0.9:
-            page.screenshot(path=str(IMG / "workstation-scan.png"), full_page=True)
+            page.screenshot(path=str(img / "workstation-scan.png"), full_page=True)
             shot["done"] = True
 
     _assert_advancing(_run_job(page, "scan", 240.0, screenshot_mid_scan), "scan")
@@ -312,7 +315,9 @@ def _operator_flow(ctx: Any, up: Up, truth: Truth) -> None:
     plan = _js(page, "window.trusbot.plan")
     assert plan["insertion_depth_mm"] > 0
     page.wait_for_timeout(500)
-    page.screenshot(path=str(IMG / "workstation-target.png"), full_page=True)
+    page.screenshot(path=str(img / "workstation-target.png"), full_page=True)
+    for name in ("workstation-scan.png", "workstation-target.png"):
+        assert (img / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert _dist(truth.q(), q_before) < 0.05, "the robot moved before the confirmation"
     assert truth.state().mode is RobotMode.ENABLED
 
