@@ -80,6 +80,7 @@ def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None
 def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
     t0 = time.monotonic()
     assert homed.move_and_wait((20, -15, 60, 60))["result"] == "done"
+    time.sleep(0.2)  # the recorder's own receive thread lags the service by a few frames
     frames = homed.recorder.since(t0)
     for i, name in enumerate(JOINTS):
         ax = homed.c.axes[i]
