@@ -79,7 +79,9 @@ class Frames(can.Listener):
     """Quick-stop RPDOs and heartbeats seen on the bus, with their bus timestamps."""
 
     def __init__(self, interface: str, channel: str) -> None:
-        self.bus = can.Bus(interface=interface, channel=channel)
+        # RPDOs and heartbeats only (a kernel filter on vcan0: nothing else wakes this thread)
+        filters = [{"can_id": 0x200, "can_mask": 0x780}, {"can_id": 0x700, "can_mask": 0x780}]
+        self.bus = can.Bus(interface=interface, channel=channel, can_filters=filters)
         self.lock = threading.Lock()
         self.qs: list[tuple[float, int]] = []
         self.hb: dict[int, float] = {}
@@ -105,7 +107,7 @@ def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
     while not cond():
         if time.monotonic() > deadline:
             raise RuntimeError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
+        time.sleep(0.02)
 
 
 @contextmanager
@@ -209,6 +211,7 @@ def bench_vcan(tmp: Path, stops: int, losses: int) -> dict[str, Any]:
         up()
         with _controller(cfg) as ctrl:
             lat = _stop_latencies(ctrl, frames, stops)
+
         def kill_rx() -> None:
             procs.kill(2)
 

@@ -1,5 +1,6 @@
 """Fixtures of the hil suite: skip without vcan0, one capture file per test (its path printed
-when the test fails), the simulated drives as processes (shared, restarted when killed)."""
+when the test fails; can-utils' candump logs the bus, python-can writes the ASC file), the
+simulated drives as processes (shared, restarted when killed)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from tests.hil.rig import CAPTURE_DIR, NODES, VCAN, Capture, DriveProcesses, vcan_missing_reason
+from tests.hil.rig import (
+    CAPTURE_DIR,
+    NODES,
+    VCAN,
+    Capture,
+    DriveProcesses,
+    vcan_missing_reason,
+)
 
 _RUN_DIR = CAPTURE_DIR / time.strftime("%Y%m%d-%H%M%S")
 _FAILED_CAPTURES: list[str] = []
@@ -30,7 +38,7 @@ def pytest_runtest_makereport(
     item: pytest.Item, call: pytest.CallInfo[None]
 ) -> Generator[None, pytest.TestReport, None]:
     outcome = yield
-    report: pytest.TestReport = outcome.get_result()  # type: ignore[attr-defined]
+    report: pytest.TestReport = outcome.get_result()
     path = getattr(item, "hil_capture_path", None)
     if path is not None and report.failed:
         report.sections.append(("hil capture", f"candump-style capture of this test: {path}"))

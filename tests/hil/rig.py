@@ -31,20 +31,34 @@ PYTHON = sys.executable
 NODES = (1, 2, 3, 4)
 MASTER_ID = 127
 EMCY_HEARTBEAT = 0x8130
-# Timing of the hil configuration. The suite runs in a 2-vCPU VM under software emulation (no
-# KVM; scripts/hil-vm), where Python is 10-30x slower than on the host and an SDO round trip
-# takes ~17 ms: the periods are doubled from sim.toml (heartbeats 100 ms, consumer 500 ms, loop
-# 50 Hz, SDO timeout 2 s). Every bound below is computed from these values, as specified
-# (3 heartbeat periods + one loop period), so the tests check the same rule at a slower clock.
+# Timing of the hil configuration. The suite runs in a 2-vCPU VM, under software emulation
+# where the machine has no hardware KVM (scripts/hil-vm): Python there is ~10x slower than on
+# the host, its start-up far slower, and seven processes share the two vCPUs. The periods are
+# four times sim.toml's (heartbeats 200 ms, consumer 1 s, loop and SYNC 25 Hz; SDO timeout 5 s,
+# enable steps 5 s). Every bound below is computed from these values, as specified (3
+# heartbeat periods + one loop period), so the tests check the same rule at a slower clock.
 HIL_TIMING: dict[str, Any] = {
-    "drive__heartbeat_ms": 100,
-    "drive__master_heartbeat_ms": 100,
-    "drive__master_timeout_ms": 500,
-    "loop__rate_hz": 50.0,
-    "can__sdo_timeout_s": 2.0,
+    "drive__heartbeat_ms": 200,
+    "drive__master_heartbeat_ms": 200,
+    "drive__master_timeout_ms": 1000,
+    "loop__rate_hz": 25.0,
+    "can__sdo_timeout_s": 5.0,
+    "drive__enable_timeout_s": 5.0,  # confirmation deadline of the enable steps (sim.toml: 1 s)
 }
+POLL_S = 0.05
 
-DRIVE_TICK_HZ = 100.0  # drive processes' physics/heartbeat tick (light for an emulated VM)
+DRIVE_TICK_HZ = 25.0  # drive processes' physics/heartbeat tick: the SYNC rate (light for a VM)
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "condition") -> None:
+    """Poll ``cond`` every ``POLL_S`` until true or ``timeout_s``. Slower than the unit tests'
+    5 ms: under emulation a test thread polling the controller (``ctrl.state()`` builds the
+    whole state) at 200 Hz takes the GIL from the control loop it is watching."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(POLL_S)
 
 
 def vcan_missing_reason(channel: str = VCAN) -> str | None:
@@ -70,40 +84,93 @@ def vcan_missing_reason(channel: str = VCAN) -> str | None:
     return None
 
 
+# What the tests look at (kernel acceptance filter of their listener): NMT, SYNC and EMCY
+# (0x000-0x0FF), TPDO1 (0x180-0x1FF), RPDO1 (0x200-0x27F), heartbeats (0x700-0x77F).
+ASSERTED_FRAMES = [
+    {"can_id": 0x000, "can_mask": 0x700},
+    {"can_id": 0x180, "can_mask": 0x780},
+    {"can_id": 0x200, "can_mask": 0x780},
+    {"can_id": 0x700, "can_mask": 0x780},
+]
+
+
+class Candump:
+    """can-utils' ``candump -L`` on the channel, writing every frame (kernel timestamps) to
+    ``PATH.log`` in a C process: a flooded bus costs the Python processes nothing. ``close()``
+    ends it and has python-can convert the log to ``PATH`` (ASC, candump-style, for
+    ``can_logconvert``/``can_player``/viewers)."""
+
+    def __init__(self, path: Path, channel: str = VCAN) -> None:
+        self.path = path
+        self.log_path = path.with_suffix(".log")
+        with self.log_path.open("wb") as out:
+            self.proc = subprocess.Popen(["candump", "-L", channel], stdout=out)
+        time.sleep(0.2)  # its socket is bound by then (a C program, not a Python start-up)
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"candump -L {channel} exited with {self.proc.returncode}")
+
+    def times(self, cob_id: int) -> list[float]:
+        """Kernel timestamps of the ``cob_id`` frames logged so far (stdio-buffered: the last
+        few KiB may still be in candump)."""
+        tag = f" {cob_id:03X}#"
+        out = []
+        with self.log_path.open() as f:
+            for line in f:
+                if tag in line:
+                    out.append(float(line[1 : line.index(")")]))
+        return out
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5.0)
+        with can.LogReader(str(self.log_path)) as reader, can.ASCWriter(str(self.path)) as asc:
+            for msg in reader:
+                asc.on_message_received(msg)
+
+
 class Capture(can.Listener):
-    """Every frame on the channel, kept in memory and written to an ASC file (candump-style)."""
+    """The frames the tests assert on, kept in memory (kernel filter: ``ASSERTED_FRAMES``), and
+    the full candump-style capture of the same span (:class:`Candump`) in ``path``."""
 
     def __init__(self, path: Path, channel: str = VCAN) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.bus = can.Bus(interface="socketcan", channel=channel)
-        self.writer = can.ASCWriter(str(path))
-        self.frames: list[can.Message] = []
+        self.dump = Candump(path, channel)
+        self.bus = can.Bus(interface="socketcan", channel=channel, can_filters=ASSERTED_FRAMES)
+        self._frames: dict[int, list[can.Message]] = {}
         self._lock = threading.Lock()
-        self.notifier = can.Notifier(self.bus, [self, self.writer], timeout=0.05)
+        self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
         self._closed = False
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
-            self.frames.append(msg)
+            self._frames.setdefault(msg.arbitration_id, []).append(msg)
 
     def select(
         self, cob_id: int | None = None, after: float = 0.0, before: float = float("inf")
     ) -> list[can.Message]:
         with self._lock:
-            frames = list(self.frames)
-        return [
-            m
-            for m in frames
-            if after <= m.timestamp < before and (cob_id is None or m.arbitration_id == cob_id)
-        ]
+            if cob_id is None:
+                frames = sorted(
+                    (m for ms in self._frames.values() for m in ms), key=lambda m: m.timestamp
+                )
+            else:
+                frames = list(self._frames.get(cob_id, ()))
+        return [m for m in frames if after <= m.timestamp < before]
+
+    def wire_times(
+        self, cob_id: int, after: float = 0.0, before: float = float("inf")
+    ) -> list[float]:
+        """Kernel timestamps of ``cob_id`` frames from the full capture (any id, flood too)."""
+        return [t for t in self.dump.times(cob_id) if after <= t < before]
 
     def wait_for(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-            time.sleep(0.01)
+        wait_for(cond, timeout_s, what)
 
     def send(self, cob_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
@@ -113,8 +180,8 @@ class Capture(can.Listener):
             return
         self._closed = True
         self.notifier.stop()
-        self.writer.stop()
         self.bus.shutdown()
+        self.dump.close()
 
 
 def tpdo1(msg: can.Message) -> tuple[int, int, int]:
@@ -138,7 +205,8 @@ def emcy_code(msg: can.Message) -> int:
 
 
 class DriveProcesses:
-    """One ``python -m simulators.cia402`` process per node on the channel."""
+    """One drive process per node on the channel (``python -m tests.hil.drive``: the simulated
+    CiA 402 drive with a kernel acceptance filter for its own frames)."""
 
     def __init__(
         self,
@@ -156,10 +224,10 @@ class DriveProcesses:
 
     def start(self, node: int) -> None:
         log = (self.log_dir / f"drive{node}.log").open("ab")
-        bus = ["--interface", "socketcan", "--channel", self.channel]
-        args = ["--node", str(node), "--seed", str(node), "--rate", str(self.rate_hz), *bus]
+        args = ["--node", str(node), "--seed", str(node), "--rate", str(self.rate_hz)]
+        args += ["--channel", self.channel, "--master-id", str(MASTER_ID)]
         self.procs[node] = subprocess.Popen(
-            [PYTHON, "-m", "simulators.cia402", *args],
+            [PYTHON, "-m", "tests.hil.drive", *args],
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,

@@ -44,8 +44,9 @@ from tests.hil.rig import (
     rpdo1,
     tpdo1,
     tpdo1_state,
+    wait_for,
 )
-from tests.robot_rig import make_config, wait_for
+from tests.robot_rig import make_config
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(900)]
 
@@ -55,9 +56,9 @@ STOPPED_STATES = (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED)
 GOAL_DEG_MM = (5.0, -3.0, 10.0, 12.0)
 # Scheduling margin on top of the specified detection bounds: the heartbeat reaches the
 # controller's Python thread some ms after the kernel timestamps it, and the loop thread itself
-# runs late under emulation. 60 ms is 3 loop periods of the hil configuration: a loop that
-# misses the bound by more has a real problem, not a slow VM.
-MARGIN_S = 0.060
+# runs late under emulation. 3 loop periods of the hil configuration: a loop that misses the
+# bound by more has a real problem, not a slow VM.
+MARGIN_S = 3.0 / HIL_TIMING["loop__rate_hz"]
 
 
 def q_of(deg_mm: tuple[float, float, float, float]) -> list[float]:
@@ -199,7 +200,7 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
     sync_task: can.broadcastmanager.CyclicSendTaskABC | None = None
     try:
         with open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{port}"])) as session:
-            robot = RobotClient(session, system=cfg.system.name, client_id="hil", timeout_s=5.0)
+            robot = RobotClient(session, system=cfg.system.name, client_id="hil", timeout_s=30.0)
 
             def up() -> bool:
                 try:
@@ -209,14 +210,17 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
 
             wait_for(up, timeout_s=240.0, what="robot service DISABLED")
             robot.enable()
-            robot.wait_motion(robot.home().move_id, timeout_s=30.0)
+            homing = robot.home().move_id
+            assert homing is not None
+            robot.wait_motion(homing, timeout_s=30.0)
             robot.move_joints(q_of(GOAL_DEG_MM), watchdog_s=60.0)
             time.sleep(0.4)
             t_kill = service.kill()
         # The master's SYNC died with it: an observer sends SYNC so the drives' TPDO1 show
         # their statusword (SYNC is not the heartbeat their consumer watches, 0x77F).
         sync_task = capture.bus.send_periodic(
-            can.Message(arbitration_id=0x080, data=b"", is_extended_id=False), 0.01
+            can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
+            1.0 / cfg.loop.rate_hz,  # at the master's rate: no extra load when the drives react
         )
         capture.wait_for(
             lambda: all(
@@ -255,17 +259,24 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
         service.close()
 
 
-FLOOD_ID = 0x7F0
-FLOOD_HZ = 2000.0
+# Unrelated traffic: 16 ids outside the CiA 301 predefined connection set (0x7F0-0x7FF), each
+# sent by the kernel (python-can's BCM tasks) every 32 ms, 500 frames/s in all (twice the
+# robot's own traffic at the hil rates). In a VM under software emulation one 2 kHz kernel timer
+# delivered only ~230 frames/s and starved the guest.
+FLOOD_IDS = range(0x7F0, 0x800)
+FLOOD_HZ = 500.0
 
 
 def test_flooded_bus_still_moves_correctly(
     drives: DriveProcesses, capture: Capture, tmp_path: Path
 ) -> None:
-    flood = capture.bus.send_periodic(
-        can.Message(arbitration_id=FLOOD_ID, data=bytes(range(8)), is_extended_id=False),
-        1.0 / FLOOD_HZ,
-    )
+    period_s = len(FLOOD_IDS) / FLOOD_HZ
+    floods = [
+        capture.bus.send_periodic(
+            can.Message(arbitration_id=i, data=bytes(range(8)), is_extended_id=False), period_s
+        )
+        for i in FLOOD_IDS
+    ]
     try:
         with controller(tmp_path) as ctrl:
             enable_and_home(ctrl)
@@ -277,7 +288,8 @@ def test_flooded_bus_still_moves_correctly(
             time.sleep(0.1)
             assert_at_goal_on_the_wire(capture, ctrl, GOAL_DEG_MM)
             # the flood really ran during the move (kernel timestamps of the captured frames)
-            n_flood = len(capture.select(FLOOD_ID, t0, t1))
+            time.sleep(0.5)  # candump's stdio buffer reaches its file
+            n_flood = sum(len(capture.wire_times(i, t0, t1)) for i in FLOOD_IDS)
             assert n_flood >= 0.8 * FLOOD_HZ * (t1 - t0), f"{n_flood} flood frames"
             # every setpoint step on the wire respected the joint velocity limit (safety 2)
             dt = 1.0 / ctrl.config.loop.rate_hz
@@ -287,4 +299,5 @@ def test_flooded_bus_still_moves_correctly(
                 limit = ax.max_velocity * ax.counts_per_unit * dt * 1.05 + 1
                 assert max(steps) <= limit, f"{j.name}: step {max(steps)} counts > {limit:.0f}"
     finally:
-        flood.stop()
+        for task in floods:
+            task.stop()
