@@ -36,6 +36,7 @@ from calib.blobs import detect_blob
 from calib.handeye import HandEyeError, HandEyeParams, UnobservableError, plan_poses
 from calib.transforms import invert_pose, rot_x, rot_y, rot_z, trans
 from daemon.config import RobotConfig
+from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.jobs import Job, JobContext
 from daemon.guidance.probe_job import nominal_scales
@@ -48,7 +49,7 @@ from daemon.handeye_files import (
 )
 from daemon.kinematics import arm6_from_config
 from protocol.client import RobotClient
-from protocol.errors import FaultError, InvalidArgumentError, WrongStateError
+from protocol.errors import InvalidArgumentError, WrongStateError
 from protocol.messages import CalibrateHandEyeRequest, RobotMode
 
 __all__ = [
@@ -152,35 +153,20 @@ class HandEyeCalibrationJob:
     def _frame(self, ctx: JobContext, after: float, depth_mm: float) -> PairedFrame:
         """A frame acquired after ``after`` at ``depth_mm`` with the robot at rest and its
         joints known."""
-        deadline = time.monotonic() + 3.0
-        t = after
-        while True:
-            ctx.check_cancel()
-            f = self.frames.wait_after(t, timeout_s=2.0)
-            if (
+        return frame_at_rest(
+            ctx, self.frames, after,
+            lambda f: (
                 f.info.joints is not None
                 and len(f.info.joints) == 6
                 and f.info.robot_moving is False
                 and (f.info.robot_age_s is None or f.info.robot_age_s < 0.5)
                 and (f.info.depth_mm is None or f.info.depth_mm == depth_mm)
-            ):
-                return f
-            if time.monotonic() > deadline:
-                raise WrongStateError("no frame with the robot at rest and its joints known")
-            t = f.frame.timestamp_s
+            ),
+            "the robot at rest and its joints known",
+        )
 
     def _move(self, ctx: JobContext, q: Sequence[float], speed: float) -> float:
-        r = self.robot.move_joints(list(q), speed_scale=speed, watchdog_s=5.0)
-        assert r.move_id is not None
-
-        def check(_st: object) -> None:
-            ctx.check_cancel()
-
-        st = self.robot.wait_motion(r.move_id, timeout_s=60.0, on_progress=check)
-        if (st.last_motion or {}).get("result") != "done":
-            raise FaultError(f"move {r.move_id} ended {st.last_motion}")
-        time.sleep(self.config.guidance.settle_s)
-        return time.monotonic()
+        return move_and_settle(ctx, self.robot, q, speed, self.config.guidance.settle_s)
 
     def run(self, ctx: JobContext, req: CalibrateHandEyeRequest) -> dict[str, Any]:
         t0 = time.monotonic()

@@ -30,11 +30,11 @@ from calib.probe import (
 )
 from calib.scale import detect_scale
 from daemon.config import ProbeCadSettings, RobotConfig
+from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.jobs import JobContext
 from protocol.client import RobotClient
 from protocol.errors import (
-    FaultError,
     InvalidArgumentError,
     OutOfLimitsError,
     WrongStateError,
@@ -164,33 +164,18 @@ class ProbeCalibrationJob:
 
     def _frame(self, ctx: JobContext, after: float) -> PairedFrame:
         """A frame acquired after ``after`` with the robot at rest and its pose known."""
-        deadline = time.monotonic() + 3.0
-        t = after
-        while True:
-            ctx.check_cancel()
-            f = self.frames.wait_after(t, timeout_s=2.0)
-            if (
+        return frame_at_rest(
+            ctx, self.frames, after,
+            lambda f: (
                 f.info.T_R_P is not None
                 and f.info.robot_moving is False
                 and (f.info.robot_age_s is None or f.info.robot_age_s < 0.5)
-            ):
-                return f
-            if time.monotonic() > deadline:
-                raise WrongStateError("no frame with the robot at rest and its pose known")
-            t = f.frame.timestamp_s
+            ),
+            "the robot at rest and its pose known",
+        )
 
     def _move(self, ctx: JobContext, q: Sequence[float], speed: float) -> float:
-        r = self.robot.move_joints(list(q), speed_scale=speed, watchdog_s=5.0)
-        assert r.move_id is not None
-
-        def check(_st: object) -> None:
-            ctx.check_cancel()
-
-        st = self.robot.wait_motion(r.move_id, timeout_s=60.0, on_progress=check)
-        if (st.last_motion or {}).get("result") != "done":
-            raise FaultError(f"move {r.move_id} ended {st.last_motion}")
-        time.sleep(self.config.guidance.settle_s)
-        return time.monotonic()
+        return move_and_settle(ctx, self.robot, q, speed, self.config.guidance.settle_s)
 
     def _scales(self, ctx: JobContext, depth: float) -> Scales:
         f = self._frame(ctx, time.monotonic())

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from pathlib import Path
 from typing import Any
 
@@ -25,13 +24,13 @@ from calib.needle import NeedleGuideCalibration, NeedleSegmentationError, calibr
 from calib.reconstruct import Reconstructor, SliceCalibration, grid_for_sweep, sector_mask
 from calib.targeting import UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
+from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.jobs import JobCancelledError, JobContext
 from daemon.guidance.store import CalibrationStore
 from drivers.volume_io import read_volume, write_volume
 from protocol.client import RobotClient
 from protocol.errors import (
-    FaultError,
     InvalidArgumentError,
     NotFoundError,
     OutOfLimitsError,
@@ -92,26 +91,14 @@ class GuidanceJobs:
         return [j.position for j in st.joints]
 
     def _move(self, ctx: JobContext, q: list[float], speed: float) -> float:
-        r = self.robot.move_joints(q, speed_scale=speed, watchdog_s=5.0)
-        assert r.move_id is not None
-        st = self.robot.wait_motion(r.move_id, timeout_s=60.0,
-                                    on_progress=lambda _s: ctx.check_cancel())
-        if (st.last_motion or {}).get("result") != "done":
-            raise FaultError(f"move {r.move_id} ended {st.last_motion}")
-        time.sleep(self.config.guidance.settle_s)
-        return time.monotonic()
+        return move_and_settle(ctx, self.robot, q, speed, self.config.guidance.settle_s)
 
     def _frame_at_rest(self, ctx: JobContext, after: float) -> PairedFrame:
-        t = after
-        deadline = time.monotonic() + 3.0
-        while True:
-            ctx.check_cancel()
-            f = self.frames.wait_after(t, timeout_s=2.0)
-            if f.info.T_R_P is not None and f.info.robot_moving is False:
-                return f
-            if time.monotonic() > deadline:
-                raise WrongStateError("no frame with the robot at rest and its pose known")
-            t = f.frame.timestamp_s
+        return frame_at_rest(
+            ctx, self.frames, after,
+            lambda f: f.info.T_R_P is not None and f.info.robot_moving is False,
+            "the robot at rest and its pose known",
+        )
 
     def _joint_limits(self) -> JointLimits:
         lo = tuple(j.lower for j in self.config.joints)
