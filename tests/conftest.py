@@ -34,18 +34,56 @@ def port() -> int:
     return free_port()
 
 
+#: The recorder's flush marker: an extended (29-bit) identifier, which no CANopen node reads.
+FLUSH_MARKER_ID = 0x1F7FF1A5
+
+
 class BusRecorder(can.Listener):
-    """Records every frame seen on a channel, with a monotonic receive time."""
+    """Records every frame seen on a channel, with a monotonic receive time.
+
+    Its receive thread runs behind the senders by a few frames (more on a loaded machine), so a
+    test that asserts on what was sent calls :meth:`flush` first."""
 
     def __init__(self, channel: str, interface: str = "virtual") -> None:
+        self._interface = interface
+        self._channel = channel
         self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
         self.frames: list[tuple[float, can.Message]] = []
         self._lock = threading.Lock()
+        self._marker_seen = threading.Condition(self._lock)
+        self._markers_sent = 0
+        self._markers_seen = 0
+        self._marker_bus: can.BusABC | None = None
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
 
     def on_message_received(self, msg: can.Message) -> None:
         with self._lock:
+            if msg.is_extended_id and msg.arbitration_id == FLUSH_MARKER_ID:
+                self._markers_seen = max(self._markers_seen, int.from_bytes(msg.data, "little"))
+                self._marker_seen.notify_all()
+                return
             self.frames.append((time.monotonic(), msg))
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Return once every frame sent on the channel before this call has been recorded.
+
+        Sends a marker from a second bus on the channel and waits for it to come out of the
+        recorder's receive queue, which is first in, first out: what was queued before the
+        marker has then been recorded. The marker itself is not recorded."""
+        if self._marker_bus is None:
+            self._marker_bus = can.Bus(
+                interface=self._interface, channel=self._channel, receive_own_messages=False
+            )
+        with self._lock:
+            self._markers_sent += 1
+            seq = self._markers_sent
+        marker = can.Message(
+            arbitration_id=FLUSH_MARKER_ID, is_extended_id=True, data=seq.to_bytes(4, "little")
+        )
+        self._marker_bus.send(marker)
+        with self._lock:
+            if not self._marker_seen.wait_for(lambda: self._markers_seen >= seq, timeout_s):
+                raise TimeoutError(f"bus recorder: flush marker {seq} not seen in {timeout_s} s")
 
     def since(self, t0: float, cob_id: int | None = None) -> list[tuple[float, can.Message]]:
         with self._lock:
@@ -61,6 +99,8 @@ class BusRecorder(can.Listener):
     def close(self) -> None:
         self.notifier.stop()
         self.bus.shutdown()
+        if self._marker_bus is not None:
+            self._marker_bus.shutdown()
 
 
 @pytest.fixture

@@ -147,6 +147,7 @@ def ready(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
 def _assert_held(rig: ServiceRig, t0: float) -> None:
     ctrl = rig.service.controller
     assert ctrl is not None
+    rig.recorder.flush()
     frames = rig.recorder.since(t0)
     for ax in ctrl.axes:
         sent = {tgt for _, _, tgt in rpdo_frames(frames, ax.drive.node_id)}
@@ -347,6 +348,7 @@ def _drive_ids(rig: Rig) -> set[int]:
 
 
 def _held(rig: Rig, t0: float) -> None:
+    rig.recorder.flush()
     frames = rig.recorder.since(t0)
     for ax in rig.c.axes:
         targets = {tgt for _, _, tgt in rpdo_frames(frames, ax.drive.node_id)}

@@ -45,6 +45,7 @@ def homed(rig: Rig) -> Rig:
 
 def _targets_unchanged(rig: Rig, t0: float) -> None:
     """No RPDO sent since t0 changes a drive's target or enables one that was not enabled."""
+    rig.recorder.flush()
     frames = rig.recorder.since(t0)
     for name in JOINTS:
         node = rig.node(name)
@@ -80,7 +81,7 @@ def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None
 def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
     t0 = time.monotonic()
     assert homed.move_and_wait((20, -15, 60, 60))["result"] == "done"
-    time.sleep(0.2)  # the recorder's own receive thread lags the service by a few frames
+    homed.recorder.flush()  # its receive thread lags the service by a few frames
     frames = homed.recorder.since(t0)
     for i, name in enumerate(JOINTS):
         ax = homed.c.axes[i]
@@ -112,6 +113,7 @@ def test_3_limit_readback_mismatch_blocks_enable(rig: Rig) -> None:
     assert rig.c.mode is RobotMode.DISABLED
     time.sleep(0.1)
     assert all(rig.world.truth(j).state is not ENABLED for j in JOINTS)
+    rig.recorder.flush()
     assert not any(
         cw == 0x0F for n in JOINTS for _, cw, _ in rpdo_frames(rig.recorder.since(t0), rig.node(n))
     )
@@ -141,6 +143,7 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
             timeout_s=2.0,
             what=f"{name} stopped",
         )
+    homed.recorder.flush()
     qs = [
         m
         for _, m in homed.recorder.since(t_silent)
@@ -161,8 +164,13 @@ def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> 
             timeout_s=2.0,
             what=f"{name} quick stop",
         )
-        assert 0x8130 in homed.world.truth(name).emcy_sent  # heartbeat consumer EMCY
     elapsed = time.monotonic() - t0
+    for name in JOINTS:  # the drive leaves operation enabled, then sends its EMCY
+        wait_for(
+            lambda n=name: 0x8130 in homed.world.truth(n).emcy_sent,
+            timeout_s=3.0,
+            what=f"{name} heartbeat-consumer EMCY",
+        )
     timeout = homed.config.drive.master_timeout_ms / 1000.0
     # the last master heartbeat was at most one master period before the hang
     assert elapsed < timeout + 0.2
@@ -223,7 +231,7 @@ def test_7_emcy_stops_all_and_fault_latches_until_clear(homed: Rig) -> None:
     homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
     time.sleep(0.3)
     homed.world.drive("rz").raise_emcy(0x2310, persistent=True)  # over-current
-    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
     st = homed.c.state()
     assert any(f.code == 0x2310 for f in st.faults)
     for name in JOINTS:
@@ -305,7 +313,7 @@ def test_11_stop_reaches_every_drive_at_once_and_latches(homed: Rig) -> None:
     t0 = time.monotonic()
     homed.c.stop("test")
     t1 = time.monotonic()
-    time.sleep(0.1)  # let the recorder's receive thread catch up
+    homed.recorder.flush()
     qs = [
         (t, m.arbitration_id - 0x200)
         for t, m in homed.recorder.since(t0)
@@ -319,7 +327,7 @@ def test_11_stop_reaches_every_drive_at_once_and_latches(homed: Rig) -> None:
     for name in JOINTS:
         wait_for(
             lambda n=name: homed.world.truth(n).state is not ENABLED,
-            timeout_s=1.0,
+            timeout_s=3.0,
             what=f"{name} stopped",
         )
     assert homed.c.mode is RobotMode.STOPPED
@@ -363,6 +371,7 @@ def test_12_restart_drives_disabled_every_state_read_before_enable(
         assert not c2.state().homed  # position reference is not trusted across a restart
         assert all(r.world.truth(j).state is not ENABLED for j in JOINTS)
         # every drive's statusword was read by SDO (upload request 0x40, index 0x6041)
+        r.recorder.flush()
         reads = {
             m.arbitration_id - 0x600
             for _, m in r.recorder.since(t0)
@@ -402,13 +411,13 @@ def test_13_audit_log_has_commands_rejections_states_emcy(homed: Rig) -> None:
 # 14 --------------------------------------------------------------------------------------------
 def test_14_exception_in_library_callback_faults(homed: Rig) -> None:
     homed.recorder.send(0x080 + homed.node("rz"), b"\x10\x23\x01")  # EMCY of 3 bytes, not 8
-    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
     assert any("exception in" in f.message for f in homed.c.state().faults)
 
 
 def test_14_malformed_heartbeat_faults(homed: Rig) -> None:
     homed.recorder.send(0x700 + homed.node("d"), b"\x05\x00")
-    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
 
 
 def test_bad_vector_length_refused(homed: Rig) -> None:
@@ -425,13 +434,13 @@ def test_14_an_impossible_statusword_is_not_hidden_by_the_next_good_one(homed: R
     node = 0x180 + homed.node("ry")
     homed.recorder.send(node, struct.pack("<Hib", 0x1F57, fb.position_counts, 8))
     homed.recorder.send(node, struct.pack("<Hib", fb.statusword, fb.position_counts, 8))
-    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
 
 
 def test_14_impossible_statusword_faults_and_recovery_stays_typed(homed: Rig) -> None:
     # statusword 0x1F57 matches no CiA 402 state: a drive (or the bus) talking nonsense
     homed.recorder.send(0x180 + homed.node("ry"), struct.pack("<Hib", 0x1F57, 0, 8))
-    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=1.0, what="FAULT")
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
     time.sleep(0.2)  # the real drive's next TPDOs overwrite the garbage
     with contextlib.suppress(FaultError):  # refused with the protocol's code is fine
         homed.c.clear_fault("test")

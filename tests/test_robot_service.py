@@ -80,7 +80,8 @@ def ready(svc: ServiceRig) -> ServiceRig:
 
 
 def _no_motion_since(rig: ServiceRig, t0: float) -> None:
-    time.sleep(0.15)
+    time.sleep(0.15)  # time for a wrong motion to show
+    rig.recorder.flush()
     ctrl = rig.service.controller
     assert ctrl is not None
     frames = rig.recorder.since(t0)

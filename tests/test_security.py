@@ -493,7 +493,8 @@ def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
         obs = RobotClient(viewer, client_id="viewer", timeout_s=0.5)
         with pytest.raises(NotRunningError, match="not permitted"):
             obs.stop()
-        time.sleep(0.15)
+        time.sleep(0.15)  # time for a wrong motion to show
+        secure.recorder.flush()
         for ax in ctrl.axes:
             sent = {t for _, _, t in rpdo_frames(secure.recorder.since(t0), ax.drive.node_id)}
             assert sent <= {ax.drive.target_counts}

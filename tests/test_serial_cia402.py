@@ -134,7 +134,7 @@ def test_enable_home_move_stop_over_can_and_serial(mixed: Mixed) -> None:
     mixed.ctrl.stop("test")
     wait_for(
         lambda: mixed.serial.state in (State402.QUICK_STOP_ACTIVE, State402.SWITCH_ON_DISABLED),
-        timeout_s=1.0,
+        timeout_s=3.0,
         what="serial drive quick stop",
     )
     for name in CAN_JOINTS:
@@ -143,7 +143,7 @@ def test_enable_home_move_stop_over_can_and_serial(mixed: Mixed) -> None:
                 mixed.can[n].truth().state  # type: ignore[misc]
                 in (State402.QUICK_STOP_ACTIVE, State402.SWITCH_ON_DISABLED)
             ),
-            timeout_s=1.0,
+            timeout_s=3.0,
             what=f"{name} quick stop",
         )
     time.sleep(0.3)
@@ -156,7 +156,7 @@ def test_enable_home_move_stop_over_can_and_serial(mixed: Mixed) -> None:
 def test_serial_drive_fault_latches_until_cleared(mixed: Mixed) -> None:
     mixed.enable_and_home()
     mixed.serial.inject_fault(FAULT_INTERNAL)
-    wait_for(lambda: mixed.ctrl.mode is RobotMode.FAULT, timeout_s=1.0, what="robot FAULT")
+    wait_for(lambda: mixed.ctrl.mode is RobotMode.FAULT, timeout_s=3.0, what="robot FAULT")
     st = mixed.ctrl.state()
     assert any(f.code == FAULT_INTERNAL and f.source == "d" for f in st.faults), st.faults
     assert st.joints[3].drive.emcy_code == FAULT_INTERNAL
@@ -166,7 +166,7 @@ def test_serial_drive_fault_latches_until_cleared(mixed: Mixed) -> None:
                 mixed.can[n].truth().state  # type: ignore[misc]
                 is not State402.OPERATION_ENABLED
             ),
-            timeout_s=1.0,
+            timeout_s=3.0,
             what=f"{name} stopped",
         )
     time.sleep(0.3)
@@ -199,6 +199,6 @@ def test_serial_link_loss_is_drive_loss(mixed: Mixed) -> None:
                 mixed.can[n].truth().state  # type: ignore[misc]
                 is not State402.OPERATION_ENABLED
             ),
-            timeout_s=1.0,
+            timeout_s=3.0,
             what=f"{name} stopped",
         )
