@@ -24,9 +24,12 @@ import pytest
 from calib.handeye import HandEyeParams, predict, validate
 from daemon.handeye_files import HandEyeCalibration, HandEyeObservations, solve_observations
 from protocol.client import call
+from protocol.errors import WrongStateError
 from protocol.keys import Keys
 from protocol.messages import (
     CalibrateHandEyeRequest,
+    CalibrateNeedleRequest,
+    CalibrateProbeRequest,
     CalibrationReply,
     CalibrationRequest,
     JobReply,
@@ -34,7 +37,11 @@ from protocol.messages import (
     JobsReply,
     JobState,
     JobStatus,
+    Request,
     RobotMode,
+    ScanRequest,
+    TargetRequest,
+    ValidateRequest,
 )
 from tests.arm6_rig import Arm6Rig
 from tests.robot_rig import wait_for
@@ -222,6 +229,31 @@ def test_depth_halved_scales_kx_ky_by_the_ratio(rig: Arm6Rig, base: dict[str, An
     truth = rig.probe_world.truth_params(DEPTH / 2)
     assert np.max(np.abs(k40[:3] - truth.vector()[:3])) < 3.0
     assert math.degrees(float(np.max(np.abs(k40[3:6] - truth.vector()[3:6])))) < 0.5
+
+
+@pytest.mark.parametrize(
+    ("name", "request_"),
+    [
+        ("calibrate_probe", CalibrateProbeRequest(client=ME)),
+        ("scan", ScanRequest(client=ME)),
+        ("calibrate_needle", CalibrateNeedleRequest(client=ME)),
+        ("target", TargetRequest(client=ME, target_R_mm=[0.0, 0.0, 60.0])),
+        ("validate", ValidateRequest(client=ME)),
+    ],
+)
+def test_trus_jobs_are_refused_at_once_on_the_arm(
+    rig: Arm6Rig, name: str, request_: Request
+) -> None:
+    """A TRUS job on a fixed-probe system is refused before it starts, naming the model; no
+    job is created and no joint moves (it would otherwise fail on its first 4-joint move)."""
+    jobs_before = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0)
+    q_before = rig.world.true_joints()
+    with pytest.raises(WrongStateError, match=r"needs the TRUS robot.*'arm6'") as ei:
+        call(rig.session, K.guidance_cmd(name, ME), request_, JobReply, 5.0)
+    assert ei.value.details == {"model": "arm6", "job": name}
+    jobs_after = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0)
+    assert len(jobs_after.jobs) == len(jobs_before.jobs)
+    assert np.allclose(rig.world.true_joints(), q_before, atol=1e-9)
 
 
 def test_cancel_stops_the_job_and_the_robot(rig: Arm6Rig) -> None:

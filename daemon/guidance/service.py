@@ -36,6 +36,7 @@ from protocol.errors import (
     NotFoundError,
     NotPermittedError,
     TrusbotError,
+    WrongStateError,
 )
 from protocol.keys import Keys
 from protocol.messages import (
@@ -196,6 +197,17 @@ class GuidanceService:
             return float(self.sim_world.depth_mm)
         return self.config.guidance.grabber.depth_mm
 
+    def _trus_only(self, job: str) -> None:
+        """The probe, needle, scan, target and validation jobs move a TRUS probe on its robot:
+        refuse them at once, with nothing moved, on another robot model."""
+        model = self.config.kinematics.model
+        if model != "trus4":
+            raise WrongStateError(
+                f"{job} needs the TRUS robot: [kinematics] model = 'trus4' (this one is "
+                f"{model!r}; a fixed-probe system has calibrate_handeye)",
+                {"model": model, "job": job},
+            )
+
     def _rejected(self, key: str, err: TrusbotError) -> None:
         log.warning("rejected %s: %s", key, err)
 
@@ -211,6 +223,7 @@ class GuidanceService:
 
         def calibrate_probe(r: CalibrateProbeRequest) -> JobReply:
             assert self.robot is not None and self.frames is not None
+            self._trus_only("calibrate_probe")
             job = ProbeCalibrationJob(
                 self.config,
                 self.robot,
@@ -251,26 +264,27 @@ class GuidanceService:
                 calibration=self.store.load(r.kind, r.id), active=self.store.active_ids()
             )
 
-        def scan_jobs() -> GuidanceJobs:
+        def scan_jobs(job: str) -> GuidanceJobs:
             assert self.robot is not None and self.frames is not None
+            self._trus_only(job)
             return GuidanceJobs(self.config, self.robot, self.frames, self.kinematics,
                                 self.store, self.current_depth)
 
         def scan(r: ScanRequest) -> JobReply:
-            gj = scan_jobs()
+            gj = scan_jobs("scan")
             slice_calibration(self.store, self.current_depth())  # refuse at once, not in a job
             job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r), r.client)
             return JobReply(job=job.status())
 
         def calibrate_needle(r: CalibrateNeedleRequest) -> JobReply:
-            gj = scan_jobs()
+            gj = scan_jobs("calibrate_needle")
             slice_calibration(self.store, self.current_depth())
             started = self.jobs.start(
                 "calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def target(r: TargetRequest) -> JobReply:
-            gj = scan_jobs()
+            gj = scan_jobs("target")
             gj.target_point(r)  # bad targets are refused here, with the field named
             gj.active_guide()
             job = self.jobs.start("target", lambda ctx: gj.target(ctx, r), r.client)
@@ -280,7 +294,7 @@ class GuidanceService:
             if self.sim_world is None:
                 raise NotFoundError("validate runs the paper's experiments on the simulated "
                                     "world: start the services with --sim")
-            gj = scan_jobs()
+            gj = scan_jobs("validate")
             slice_calibration(self.store, self.current_depth())
             gj.active_guide()
             world = self.sim_world
