@@ -22,7 +22,7 @@ from rich.table import Table
 from client.handeye_cli import calib_handeye_command, handeye_app
 from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
 from protocol.client import RobotClient
-from protocol.errors import TrusbotError
+from protocol.errors import InvalidArgumentError, TrusbotError
 from protocol.messages import RobotState
 from protocol.zenoh_config import ZenohSettings, open_session, session_user
 
@@ -376,21 +376,80 @@ def robot_home(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
         _fail(exc)
 
 
+def joint_targets(
+    st: RobotState, joints: tuple[float, ...] | None, named: list[str] | None
+) -> list[float]:
+    """The move's joint vector (rad / mm) from what the user typed, in degrees for rotary
+    joints and mm for linear ones: either every joint in order (``--joints``, the TRUS robot's
+    four) or ``--joint NAME=VALUE`` for some of them, the others staying at their setpoints."""
+    names = [j.name for j in st.joints]
+    if (joints is None) == (not named):
+        raise InvalidArgumentError(
+            "give either --joints (every joint, in order) or --joint NAME=VALUE",
+            {"field": "joints"},
+        )
+
+    def to_si(i: int, value: float) -> float:
+        return math.radians(value) if st.joints[i].unit == "rad" else value
+
+    if joints is not None:
+        if len(joints) != len(names):
+            raise InvalidArgumentError(
+                f"--joints takes {len(joints)} values; this robot has {len(names)} joints "
+                f"({' '.join(names)}): use --joint NAME=VALUE",
+                {"field": "joints", "joints": names},
+            )
+        return [to_si(i, v) for i, v in enumerate(joints)]
+    q = [j.setpoint for j in st.joints]
+    seen: set[str] = set()
+    for item in named or []:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in names:
+            raise InvalidArgumentError(
+                f"--joint {item!r}: expected NAME=VALUE with NAME one of {', '.join(names)}",
+                {"field": "joint", "joints": names},
+            )
+        if name in seen:
+            raise InvalidArgumentError(f"--joint {name} given twice", {"field": "joint"})
+        seen.add(name)
+        try:
+            value = float(text)
+        except ValueError:
+            raise InvalidArgumentError(
+                f"--joint {name}: {text!r} is not a number", {"field": "joint"}
+            ) from None
+        if not math.isfinite(value):
+            raise InvalidArgumentError(
+                f"--joint {name}: {text!r} is not finite", {"field": "joint"}
+            )
+        i = names.index(name)
+        q[i] = to_si(i, value)
+    return q
+
+
 @robot_app.command("move")
 def robot_move(
     joints: Annotated[
-        tuple[float, float, float, float],
-        typer.Option("--joints", help="RY RX RZ (degrees) D (mm)."),
-    ],
+        tuple[float, float, float, float] | None,
+        typer.Option("--joints", help="The TRUS robot's RY RX RZ (degrees) D (mm)."),
+    ] = None,
+    joint: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--joint",
+            help="NAME=VALUE (degrees or mm), repeatable, for any robot model: the joints "
+            "not named stay where they are.",
+        ),
+    ] = None,
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits, (0, 1].")] = 1.0,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
     """Move to absolute joint positions; shows progress until the target is reached."""
-    ry, rx, rz, d = joints
-    q = [math.radians(ry), math.radians(rx), math.radians(rz), d]
     try:
         with _client(connect, system) as c:
+            q = joint_targets(c.state(), joints, joint)
             r = c.move_joints(q, speed_scale=speed)
             assert r.move_id is not None
             console.print(f"move {r.move_id} started, {r.duration_s:.2f} s (Ctrl-C or losing "

@@ -256,6 +256,32 @@ def test_trus_jobs_are_refused_at_once_on_the_arm(
     assert np.allclose(rig.world.true_joints(), q_before, atol=1e-9)
 
 
+def test_cli_moves_the_arm_joint_by_joint(rig: Arm6Rig) -> None:
+    """``trusbot robot move --joint q1=... --joint q5=...`` on the 6-joint arm: the named
+    joints go there, the others stay; the 4-value ``--joints`` is refused, naming the joints."""
+    from typer.testing import CliRunner
+
+    from client.cli import CLI_ID, app
+    from protocol.client import RobotClient
+
+    cli_robot = RobotClient(rig.session, client_id=CLI_ID)
+    cli_robot.take_control("test: the CLI moves the arm")
+    connect = [a for e in rig.endpoints for a in ("--connect", e)]
+    q0 = rig.world.true_joints()
+    goal = [math.degrees(q0[0]) + 5.0, math.degrees(q0[4]) - 4.0]
+    res = CliRunner().invoke(app, ["robot", "move", "--joint", f"q1={goal[0]}",
+                                   "--joint", f"q5={goal[1]}", *connect])
+    assert res.exit_code == 0, res.output
+    q = rig.world.true_joints()
+    tol = math.radians(rig.config.loop.position_tolerance)
+    assert abs(q[0] - math.radians(goal[0])) <= tol and abs(q[4] - math.radians(goal[1])) <= tol
+    assert all(abs(q[i] - q0[i]) <= tol for i in (1, 2, 3, 5))
+    res = CliRunner().invoke(app, ["robot", "move", "--joints", "0", "0", "0", "0", *connect])
+    assert res.exit_code == 1 and "q1 q2 q3 q4 q5 q6" in " ".join(res.output.split()), res.output
+    ws1 = RobotClient(rig.session, client_id=ME)
+    ws1.take_control("test: the rig's client commands again")
+
+
 def test_cancel_stops_the_job_and_the_robot(rig: Arm6Rig) -> None:
     """Started from the CLI (``trusbot calibrate handeye --no-wait``), cancelled while it
     moves: the robot is STOPPED before the reply, nothing is stored."""

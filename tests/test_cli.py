@@ -64,6 +64,42 @@ def test_refusals_are_readable_errors(svc: ServiceRig) -> None:
     assert code == 1 and "interlock" in out
 
 
+def test_move_named_joints_keeps_the_others(svc: ServiceRig) -> None:
+    assert _run(svc, "robot", "enable")[0] == 0
+    assert _run(svc, "robot", "home")[0] == 0
+    assert _run(svc, "robot", "move", "--joints", "5", "-3", "10", "12.5")[0] == 0
+    code, out = _run(svc, "robot", "move", "--joint", "rz=-20", "--joint", "d=30")
+    assert code == 0, out
+    q = svc.world.true_joints()
+    tol = svc.config.loop.position_tolerance
+    assert abs(math.degrees(q[0]) - 5) <= tol and abs(math.degrees(q[1]) + 3) <= tol
+    assert abs(math.degrees(q[2]) + 20) <= tol and abs(q[3] - 30) <= tol
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--joint", "yaw=3"], "NAME one of ry, rx, rz, d"),
+        (["--joint", "rz"], "expected NAME=VALUE"),
+        (["--joint", "rz=abc"], "'abc' is not a number"),
+        (["--joint", "rz=nan"], "not finite"),
+        (["--joint", "rz=1", "--joint", "rz=2"], "given twice"),
+        (["--joints", "0", "0", "0", "0", "--joint", "rz=1"], "either --joints"),
+        ([], "either --joints"),
+    ],
+)
+def test_bad_joint_arguments_name_the_field_and_move_nothing(
+    svc: ServiceRig, args: list[str], message: str
+) -> None:
+    assert _run(svc, "robot", "enable")[0] == 0
+    assert _run(svc, "robot", "home")[0] == 0
+    q0 = svc.world.true_joints()
+    code, out = _run(svc, "robot", "move", *args)
+    out = " ".join(out.split())  # the console wraps long lines
+    assert code == 1 and "invalid_argument" in out and message in out, out
+    assert svc.world.true_joints() == q0
+
+
 def test_no_service_is_a_clear_error(tmp_path: Path) -> None:
     from tests.conftest import free_port
 
