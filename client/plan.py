@@ -1,18 +1,20 @@
 """Scripted scans: plan files (TOML) that the workstation client runs over zenoh.
 
 A plan is a list of steps run in order: ``move``, ``scan``, ``calibrate_probe``,
-``calibrate_needle``, ``target``, ``wait``, ``scene`` (simulator only) and ``interlock``. The
+``calibrate_needle``, ``target``, ``calibrate_handeye`` (fixed-probe systems), ``wait``,
+``scene`` (simulator only) and ``interlock``. The
 format is documented in ``docs/plan-format.md``; ``examples/scan-and-target.toml`` is one.
 
 * :func:`load_plan` / :func:`parse_plan` validate a plan completely before anything moves
   (pydantic): every problem is reported with its step number (from 1, in file order), the
   step's kind and the field, e.g. ``step 3 (scan), field 'step': Input should be greater than
   0``, as a :class:`PlanError`.
-* :func:`run_plan` executes it: robot commands go to the robot service, guidance commands start
-  jobs that are followed (``jobs``) to their end. On ANY error — a refusal, a failed or
-  cancelled job, a timeout, Ctrl-C — the running job is cancelled and the robot is STOPPED
-  (latched until ``clear_fault``), then a :class:`PlanStepError` naming the step is raised
-  (Ctrl-C is re-raised as is, after the stop).
+* :func:`run_plan` first checks the plan against the robot it runs on (each ``move`` has one
+  value per joint), then executes it: robot commands go to the robot service, guidance
+  commands start jobs that are followed (``jobs``) to their end. On ANY error — a refusal, a
+  failed or cancelled job, a timeout, Ctrl-C — the running job is cancelled and the robot is
+  STOPPED (latched until ``clear_fault``), then a :class:`PlanStepError` naming the step is
+  raised (Ctrl-C is re-raised as is, after the stop).
 
 Units: degrees and millimetres in the plan file (as on the command line), radians and
 millimetres on the wire.
@@ -41,6 +43,7 @@ from protocol.errors import (
 )
 from protocol.keys import Keys
 from protocol.messages import (
+    CalibrateHandEyeRequest,
     CalibrateNeedleRequest,
     CalibrateProbeRequest,
     ClientId,
@@ -50,6 +53,7 @@ from protocol.messages import (
     JobState,
     JobStatus,
     Request,
+    RobotState,
     ScanRequest,
     SimSceneRequest,
     TargetRequest,
@@ -78,17 +82,21 @@ class _Step(BaseModel):
 
 
 class MoveStep(_Step):
-    """Absolute joint move and wait until it ends."""
+    """Absolute joint move and wait until it ends: one value per joint, in the robot's joint
+    order, degrees for rotary joints and mm for linear ones (the TRUS robot: ry, rx, rz in
+    degrees, d in mm)."""
 
     do: Literal["move"]
-    joints_deg_mm: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]
-    """(ry, rx, rz) in degrees, d in mm."""
+    joints_deg_mm: Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
     speed_scale: SpeedScale = 1.0
     timeout_s: Annotated[float, Field(gt=0.0, le=600.0, allow_inf_nan=False)] = 120.0
 
-    def q(self) -> list[float]:
-        ry, rx, rz, d = self.joints_deg_mm
-        return [math.radians(ry), math.radians(rx), math.radians(rz), float(d)]
+    def q(self, robot: RobotState) -> list[float]:
+        """The joint vector on the wire (rad / mm) for ``robot``'s joints."""
+        return [
+            math.radians(v) if j.unit == "rad" else float(v)
+            for v, j in zip(self.joints_deg_mm, robot.joints, strict=True)
+        ]
 
 
 class ScanStep(_NoClient, ScanRequest):
@@ -110,6 +118,13 @@ class CalibrateNeedleStep(_NoClient, CalibrateNeedleRequest):
     CalibrateNeedleRequest."""
 
     do: Literal["calibrate_needle"]
+
+
+class CalibrateHandEyeStep(_NoClient, CalibrateHandEyeRequest):
+    """The fixed-probe hand-eye calibration job (``arm6`` systems); the fields of
+    CalibrateHandEyeRequest."""
+
+    do: Literal["calibrate_handeye"]
 
 
 class TargetStep(_Step):
@@ -173,6 +188,7 @@ Step = Annotated[
     | CalibrateProbeStep
     | CalibrateNeedleStep
     | TargetStep
+    | CalibrateHandEyeStep
     | WaitStep
     | SceneStep
     | InterlockStep,
@@ -184,6 +200,7 @@ STEP_KINDS = (
     "calibrate_probe",
     "calibrate_needle",
     "target",
+    "calibrate_handeye",
     "wait",
     "scene",
     "interlock",
@@ -354,6 +371,27 @@ class _Runner:
         self.on_progress = on_progress or (lambda _i, _d, _m: None)
         self.poll_s = poll_s
         self.job_id: str | None = None
+        self.robot_state: RobotState | None = None
+
+    def preflight(self) -> None:
+        """Check the plan against the robot it is about to move, before anything moves: every
+        ``move`` has one value per joint."""
+        st = self.robot_state = self.robot.state()
+        names = [j.name for j in st.joints]
+        for i, step in enumerate(self.plan.steps, start=1):
+            if isinstance(step, MoveStep) and len(step.joints_deg_mm) != len(names):
+                raise PlanError(
+                    f"plan {self.plan.name!r}",
+                    [
+                        PlanProblem(
+                            i,
+                            "move",
+                            "joints_deg_mm",
+                            f"{len(step.joints_deg_mm)} values; robot {st.system!r} has "
+                            f"{len(names)} joints ({', '.join(names)})",
+                        )
+                    ],
+                )
 
     def _guidance(self, name: str, req: Request, model: type[Any]) -> Any:
         return call(self.session, self.keys.guidance_cmd(name, self.plan.client), req, model, 10.0)
@@ -393,7 +431,9 @@ class _Runner:
     def step(self, i: int, st: Any) -> dict[str, Any]:
         c = self.plan.client
         if isinstance(st, MoveStep):
-            r = self.robot.move_joints(st.q(), speed_scale=st.speed_scale, watchdog_s=5.0)
+            assert self.robot_state is not None  # preflight
+            q = st.q(self.robot_state)
+            r = self.robot.move_joints(q, speed_scale=st.speed_scale, watchdog_s=5.0)
             if r.move_id is None:
                 raise WrongStateError(f"move_joints gave no move id: {r.message}")
             end = self.robot.wait_motion(r.move_id, timeout_s=st.timeout_s)
@@ -401,7 +441,9 @@ class _Runner:
             if result != "done":
                 raise WrongStateError(f"move {r.move_id} ended {result}", {"move_id": r.move_id})
             return {"move_id": r.move_id, "q_reached": [j.position for j in end.joints]}
-        if isinstance(st, ScanStep | CalibrateProbeStep | CalibrateNeedleStep):
+        if isinstance(
+            st, ScanStep | CalibrateProbeStep | CalibrateNeedleStep | CalibrateHandEyeStep
+        ):
             data = st.model_dump(exclude={"do"})
             base: type[Request] = (
                 ScanRequest
@@ -409,6 +451,8 @@ class _Runner:
                 else CalibrateProbeRequest
                 if isinstance(st, CalibrateProbeStep)
                 else CalibrateNeedleRequest
+                if isinstance(st, CalibrateNeedleStep)
+                else CalibrateHandEyeRequest
             )
             return self._job(i, st.do, st.do, base.model_validate({**data, "client": c}))
         if isinstance(st, TargetStep):
@@ -453,8 +497,11 @@ def run_plan(
 ) -> list[StepResult]:
     """Run ``plan`` over ``session`` (connected to the robot and guidance services of
     ``system``); returns one :class:`StepResult` per step. On any error the running job is
-    cancelled, the robot stopped and :class:`PlanStepError` raised naming the step."""
+    cancelled, the robot stopped and :class:`PlanStepError` raised naming the step. A plan
+    that does not fit the robot (:meth:`_Runner.preflight`) raises :class:`PlanError` with
+    nothing moved."""
     runner = _Runner(session, plan, system, on_progress, poll_s)
+    runner.preflight()
     results: list[StepResult] = []
     for i, st in enumerate(plan.steps, start=1):
         runner.on_progress(i, st.do, "start")
@@ -475,6 +522,7 @@ def run_plan(
 
 
 __all__ = [
+    "CalibrateHandEyeStep",
     "CalibrateNeedleStep",
     "CalibrateProbeStep",
     "InterlockStep",

@@ -282,6 +282,33 @@ def test_cli_moves_the_arm_joint_by_joint(rig: Arm6Rig) -> None:
     ws1.take_control("test: the rig's client commands again")
 
 
+def test_plan_moves_the_arm_and_calibrates(rig: Arm6Rig) -> None:
+    """A plan file for the fixed-probe system: a six-joint move, then a short hand-eye job."""
+    from client.plan import parse_plan, run_plan
+    from protocol.client import RobotClient
+
+    RobotClient(rig.session, client_id="plan").take_control("test: the plan takes over")
+    q0 = rig.world.true_joints()
+    move = [math.degrees(v) for v in q0]
+    move[0] += 3.0
+    plan = parse_plan(
+        {
+            "name": "arm",
+            "steps": [
+                {"do": "move", "joints_deg_mm": move},
+                {"do": "calibrate_handeye", "n_fit": 8, "n_validation": 2, "depth_mm": DEPTH},
+            ],
+        }
+    )
+    results = run_plan(rig.session, plan, "sim", poll_s=0.3)
+    assert abs(math.degrees(results[0].result["q_reached"][0]) - move[0]) < 0.1
+    he = results[1].result
+    assert he["calibration_id"] in {c["id"] for c in rig.guidance.store.list("handeye")}
+    e = _params(he).vector() - rig.probe_world.truth_params(DEPTH).vector()
+    assert float(np.linalg.norm(e[:3])) < 5.0  # 8 + 2 poses: coarser than the paper's 20 + 5
+    RobotClient(rig.session, client_id=ME).take_control("test: the rig's client again")
+
+
 def test_cancel_stops_the_job_and_the_robot(rig: Arm6Rig) -> None:
     """Started from the CLI (``trusbot calibrate handeye --no-wait``), cancelled while it
     moves: the robot is STOPPED before the reply, nothing is stored."""

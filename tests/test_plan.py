@@ -5,12 +5,14 @@ step named, later steps not run)."""
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from client.plan import (
+    CalibrateHandEyeStep,
     MoveStep,
     PlanError,
     PlanStepError,
@@ -25,6 +27,7 @@ from protocol.messages import RobotMode
 from tests.stack_rig import StackRig
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "scan-and-target.toml"
+ARM_EXAMPLE = EXAMPLE.with_name("arm-handeye.toml")
 
 
 def _problems(data: dict[str, object]) -> list[str]:
@@ -44,7 +47,7 @@ def test_plan_errors_name_the_step_and_the_field() -> None:
                 {"do": "jump"},
                 {"seconds": 1},
                 {"do": "target", "point_R_mm": [1, 2, 3], "volume": "v", "voxel": [1, 2, 3]},
-                {"do": "move", "joints_deg_mm": [0, 0, 0]},
+                {"do": "move", "joints_deg_mm": []},
                 {"do": "scan", "kind": "spiral"},
                 {"do": "calibrate_probe", "n_poses": 3},
                 {"do": "wait", "seconds": 1, "speed": 2},
@@ -56,12 +59,12 @@ def test_plan_errors_name_the_step_and_the_field() -> None:
         "step 2 (scan), field 'step': Input should be greater than 0",
         "step 3 (wait), field 'seconds': Field required",
         "step 4 (jump), field 'do': 'do' must be one of move, scan, calibrate_probe, "
-        "calibrate_needle, target, wait, scene, interlock",
+        "calibrate_needle, target, calibrate_handeye, wait, scene, interlock",
         "step 5, field 'do': missing 'do' (one of move, scan, calibrate_probe, calibrate_needle, "
-        "target, wait, scene, interlock)",
+        "target, calibrate_handeye, wait, scene, interlock)",
         "step 6 (target): give exactly one of 'point_R_mm' or 'volume' (with 'voxel')",
-        "step 7 (move), field 'joints_deg_mm': List should have at least 4 items after "
-        "validation, not 3",
+        "step 7 (move), field 'joints_deg_mm': List should have at least 1 item after "
+        "validation, not 0",
         "step 8 (scan), field 'kind': Input should be 'rotary' or 'linear'",
         "step 9 (calibrate_probe), field 'n_poses': Input should be greater than or equal to 8",
         "step 10 (wait), field 'speed': Extra inputs are not permitted",
@@ -109,7 +112,23 @@ def test_toml_syntax_error_and_the_shipped_example(tmp_path: Path) -> None:
     scan = next(s for s in plan.steps if isinstance(s, ScanStep))
     assert (scan.kind, scan.start, scan.stop, scan.step) == ("rotary", -60.0, 60.0, 2.0)
     move = plan.steps[0]
-    assert isinstance(move, MoveStep) and move.q() == [0.0, 0.0, 0.0, 0.0]
+    assert isinstance(move, MoveStep) and move.joints_deg_mm == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_the_shipped_arm_example_is_a_six_joint_hand_eye_plan() -> None:
+    plan = load_plan(ARM_EXAMPLE)
+    move = plan.steps[0]
+    assert isinstance(move, MoveStep) and len(move.joints_deg_mm) == 6
+    he = [s for s in plan.steps if isinstance(s, CalibrateHandEyeStep)]
+    assert [(s.depth_mm, s.gain_db) for s in he] == [(80.0, 0.0), (80.0, 20.0), (40.0, 0.0)]
+
+
+def test_calibrate_handeye_step_takes_the_request_fields() -> None:
+    plan = parse_plan({"steps": [{"do": "calibrate_handeye", "n_fit": 12, "gain_db": 20.0}]})
+    st = plan.steps[0]
+    assert isinstance(st, CalibrateHandEyeStep) and (st.n_fit, st.gain_db) == (12, 20.0)
+    with pytest.raises(PlanError, match=r"step 1 \(calibrate_handeye\), field 'n_fit'"):
+        parse_plan({"steps": [{"do": "calibrate_handeye", "n_fit": 2}]})
 
 
 @pytest.fixture
@@ -187,6 +206,29 @@ def test_run_plan_error_in_the_middle_stops_the_robot(rig: StackRig) -> None:
     st = rig.robot.state()
     assert st.mode is RobotMode.STOPPED  # stopped and latched until clear_fault
     assert abs(math.degrees(st.joints[2].position) - 5.0) < 0.1
+
+
+def test_run_plan_that_does_not_fit_the_robot_moves_nothing(rig: StackRig) -> None:
+    """A six-value move (an arm's plan) on the 4-joint TRUS robot is refused before step 1."""
+    plan = parse_plan(
+        {
+            "name": "arm-plan",
+            "steps": [
+                {"do": "move", "joints_deg_mm": [0.0, 0.0, 5.0, 0.0]},
+                {"do": "move", "joints_deg_mm": [0.0, 10.0, 0.0, 0.0, 0.0, 0.0]},
+            ],
+        }
+    )
+    q0 = rig.world.true_joints()
+    with pytest.raises(PlanError) as ei:
+        run_plan(rig.session, plan, "sim", poll_s=0.2)
+    assert str(ei.value) == (
+        "plan 'arm-plan': step 2 (move), field 'joints_deg_mm': 6 values; robot 'sim' has "
+        "4 joints (ry, rx, rz, d)"
+    )
+    time.sleep(0.2)
+    assert rig.world.true_joints() == q0
+    assert rig.robot.state().mode is RobotMode.ENABLED
 
 
 def test_run_plan_failed_job_is_named_and_stops(rig: StackRig) -> None:
