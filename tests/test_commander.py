@@ -168,3 +168,40 @@ def test_a_vanished_commander_leaves_no_one_in_charge(ready: ServiceRig) -> None
     ready.client.wait_motion(r.move_id)
     assert ready.client.state().commander == "ws1"
     del s
+
+
+def test_one_of_two_sessions_of_a_name_going_keeps_its_motion(ready: ServiceRig) -> None:
+    """Two sessions hold ``alive/ws4`` (two processes of one identity, or the next CLI command
+    before the last one's token went): one going neither stops ws4's motion nor releases it."""
+    s_old, ws4_old = _second(ready, "ws4")
+    s_new, ws4 = _second(ready, "ws4")
+    old_token = ws4_old.declare_presence()
+    token = ws4.declare_presence()
+    ws4.take_control("test: ws4 commands")
+    r = ws4.move_joints(GOAL, speed_scale=0.3)
+    assert r.move_id is not None
+    old_token.undeclare()
+    time.sleep(0.8)  # longer than the dead-man's query and stop
+    st = ready.client.state()
+    assert st.mode is RobotMode.MOVING and st.commander == "ws4"
+    token.undeclare()  # now no session holds the name: the dead-man stops the motion
+    wait_for(lambda: ready.client.state().mode is RobotMode.STOPPED, timeout_s=3.0,
+             what="the dead-man stop")
+    assert ready.client.state().commander is None
+    del s_old, s_new
+
+
+def test_a_late_handled_disappearance_spares_what_came_after(ready: ServiceRig) -> None:
+    """The token of ws1's last session went before ws1's next session moved the robot, but the
+    dead-man got to it only after (a busy machine): that move goes on. One that was already
+    running when the token went is stopped."""
+    ctrl = ready.service.controller
+    assert ctrl is not None
+    gone_at = time.monotonic()
+    r = ready.client.move_joints(GOAL, speed_scale=0.3)
+    assert r.move_id is not None
+    assert ctrl.client_gone("ws1", gone_at) is False
+    st = ready.client.state()
+    assert st.mode is RobotMode.MOVING and st.commander == "ws1"
+    assert ctrl.client_gone("ws1", time.monotonic()) is True
+    assert ready.client.state().mode is RobotMode.STOPPED

@@ -36,6 +36,7 @@ class Job:
     result: dict[str, Any] | None = None
     error: ErrorReply | None = None
     thread: threading.Thread | None = None
+    started: float = field(default_factory=time.monotonic)
 
     def progress(self) -> JobProgress:
         return JobProgress(
@@ -101,11 +102,14 @@ class JobRunner:
         with self._lock:
             return next((j for j in self._jobs.values() if j.state is JobState.RUNNING), None)
 
-    def starter_gone(self, client: str) -> Job | None:
-        """The dead-man for jobs: the running job's starter vanished: cancel it (the robot
-        stops first)."""
+    def starter_gone(self, client: str, gone_at: float | None = None) -> Job | None:
+        """The dead-man for jobs: the running job's starter vanished (at monotonic time
+        ``gone_at``, default now): cancel it (the robot stops first). A job that ``client``
+        started after ``gone_at`` came from a later session of that name: it goes on."""
         job = self.running()
         if job is None or job.client != client:
+            return None
+        if gone_at is not None and job.started > gone_at:
             return None
         log.warning("job %s: its starter %s vanished; cancelling", job.id, client)
         return self.cancel(job.id)

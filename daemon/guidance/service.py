@@ -57,6 +57,7 @@ from protocol.messages import (
     TargetRequest,
     ValidateRequest,
 )
+from protocol.presence import watch_presence
 from protocol.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
@@ -121,14 +122,7 @@ class GuidanceService:
         # The dead-man for jobs: a job runs only while its starter's alive/<client> token (if
         # it declared one) exists; the cancel (and its robot stop) runs on its own thread.
         alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
-
-        def on_alive(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                who = str(sample.key_expr)[len(alive_prefix):]
-                threading.Thread(target=self.jobs.starter_gone, args=(who,),
-                                 name="job-dead-man", daemon=True).start()
-
-        alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)
+        alive_sub = watch_presence(session, alive_prefix, self.jobs.starter_gone, "job-dead-man")
         self._stack.callback(alive_sub.undeclare)
         log.info(
             "guidance service up: grabber %s, zenoh listen %s connect %s",

@@ -128,6 +128,7 @@ class RobotController:
         self._move_seq = 0
         self._seq = 0
         self._commander: str | None = None
+        self._commander_seen = 0.0  # monotonic time of the commander's last command
         self._stop_evt = threading.Event()
         self._closed = False
         self._generation = 0  # bumped on every mode change: invalidates the state cache
@@ -525,20 +526,27 @@ class RobotController:
     _powered_since: float = 0.0
 
     # ================================================================= commands
-    def client_gone(self, client: str) -> bool:
-        """The dead-man: the liveliness token of ``client`` disappeared (crash, cable pulled).
-        If it commands the current motion, every drive quick-stops and STOPPED latches; if it
-        was the commander, no one is any more. Returns whether a motion was stopped."""
+    def client_gone(self, client: str, gone_at: float | None = None) -> bool:
+        """The dead-man: the liveliness token of ``client`` disappeared (crash, cable pulled)
+        at monotonic time ``gone_at`` (default: now). If it commands the current motion, every
+        drive quick-stops and STOPPED latches; if it was the commander, no one is any more.
+        Returns whether a motion was stopped.
+
+        What ``client`` commanded after ``gone_at`` came from a later session of that name
+        (the next CLI command of the same user; its own token covers it): a late-handled
+        disappearance neither stops that motion nor releases that command."""
+        now = time.monotonic()
+        gone = now if gone_at is None else min(gone_at, now)
         with self._lock:
             m = self._motion
-            released = self._commander == client
+            released = self._commander == client and self._commander_seen <= gone
             if released:
                 self._commander = None
                 self._generation += 1
         if released:
             self.events.emit("command", f"commander {client} gone: no one commands the robot",
                              client=client)
-        if m is None or m.client != client:
+        if m is None or m.client != client or m.start > gone:
             return False
         self.events.emit("rejection", f"commander {client} vanished during {m.kind} "
                          f"{m.move_id}: stopping", client=client, move_id=m.move_id)
@@ -550,7 +558,10 @@ class RobotController:
         """Only the commander (or a delegate acting for it) may change what the robot does;
         anyone may ``stop``. Call with the lock held."""
         c = self._commander
-        if c is None or client == c or client in self.config.access.delegates:
+        if client == c:
+            self._commander_seen = time.monotonic()
+            return
+        if c is None or client in self.config.access.delegates:
             return
         raise NotPermittedError(
             f"cannot {action}: the robot is commanded by {c!r}; "
@@ -560,9 +571,12 @@ class RobotController:
 
     def _take_charge(self, client: str) -> None:
         """``client`` commands from now on (delegates act for the commander instead)."""
-        if client not in self.config.access.delegates and self._commander != client:
+        if client in self.config.access.delegates:
+            return
+        if self._commander != client:
             self._commander = client
             self._generation += 1
+        self._commander_seen = time.monotonic()
 
     def take_control(self, client: str, reason: str) -> RobotState:
         """The explicit, logged takeover: ``client`` becomes the commander. A motion someone
@@ -580,6 +594,7 @@ class RobotController:
             self.stop(f"takeover by {client}")
         with self._lock:
             self._commander = client
+            self._commander_seen = time.monotonic()
             self._generation += 1
             state = self._state_locked(time.monotonic())
         self.events.emit(

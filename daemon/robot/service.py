@@ -39,6 +39,7 @@ from protocol.messages import (
     SetInterlockRequest,
     TakeControlRequest,
 )
+from protocol.presence import watch_presence
 from protocol.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
@@ -98,17 +99,9 @@ class RobotService:
         token = session.liveliness().declare_token(self.keys.alive("robot"))
         self._stack.callback(token.undeclare)
         # The dead-man: clients that declare alive/<client id> keep their motions alive only
-        # while that token exists. The callback hands the stop to a thread (no zenoh call from
-        # a zenoh callback: stop() itself publishes nothing, the event sink does it later).
+        # while some session holds that token (protocol/presence.py).
         alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
-
-        def on_alive(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                who = str(sample.key_expr)[len(alive_prefix):]
-                threading.Thread(target=ctrl.client_gone, args=(who,), name="dead-man",
-                                 daemon=True).start()
-
-        alive_sub = session.liveliness().declare_subscriber(alive_prefix + "*", on_alive)
+        alive_sub = watch_presence(session, alive_prefix, ctrl.client_gone)
         self._stack.callback(alive_sub.undeclare)
         # Long-lived objects out of the collector's way: a full collection over them pauses
         # every thread, the control loop included (the usual gc.freeze of real-time Python).
