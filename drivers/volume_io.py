@@ -33,8 +33,10 @@ ever overwritten in place).
 
 from __future__ import annotations
 
+import base64
 import os
 import tempfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -45,8 +47,9 @@ from numpy.typing import ArrayLike, NDArray
 from calib.reconstruct import Volume
 from calib.transforms import check_pose, invert_pose
 from drivers.atomic import fsync_dir
+from protocol.messages import VolumeReply
 
-__all__ = ["read_volume", "write_volume"]
+__all__ = ["read_volume", "volume_from_reply", "volume_reply", "write_volume"]
 
 _PREFIX = "trusbot_"
 
@@ -141,3 +144,45 @@ def read_volume(path: str | os.PathLike[str]) -> Volume:
     md = {k[len(_PREFIX):]: str(v) for k, v in header.items()
           if k.startswith(_PREFIX) and k != f"{_PREFIX}T_LPS_R"}
     return Volume(np.ascontiguousarray(data), spacing, origin_R, directions, None, md)
+
+
+# --------------------------------------------------------------------------- over zenoh
+def volume_reply(vol: Volume, name: str, max_bytes: int) -> VolumeReply:
+    """``vol`` as the guidance service's ``volume`` reply (data zlib-compressed, base64).
+    Raises ValueError when the encoded volume would exceed ``max_bytes``."""
+    data = np.asarray(vol.data)
+    if data.dtype not in (np.uint8, np.float32):
+        raise ValueError(f"volume {name!r}: dtype {data.dtype} (uint8 or float32 only)")
+    packed = base64.b64encode(zlib.compress(np.ascontiguousarray(data).tobytes(), 6)).decode()
+    if len(packed) > max_bytes - 4096:
+        raise ValueError(
+            f"volume {name!r} is {len(packed) / 1e6:.1f} MB encoded, above the reply limit of "
+            f"{max_bytes / 1e6:.1f} MB"
+        )
+    return VolumeReply(
+        name=name,
+        shape=[int(n) for n in data.shape],
+        dtype="uint8" if data.dtype == np.uint8 else "float32",
+        spacing_mm=[float(v) for v in vol.spacing_mm],
+        origin_mm=[float(v) for v in vol.origin_mm],
+        directions=[[float(v) for v in row] for row in np.asarray(vol.directions)],
+        data_zlib_base64=packed,
+    )
+
+
+def volume_from_reply(reply: VolumeReply) -> Volume:
+    """The :class:`Volume` of a ``volume`` reply (metadata and weights are not sent).
+    Raises ValueError when the data does not match the announced shape."""
+    dtype = np.uint8 if reply.dtype == "uint8" else np.float32
+    shape = tuple(reply.shape)
+    raw = zlib.decompress(base64.b64decode(reply.data_zlib_base64, validate=True))
+    expected = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    if len(raw) != expected:
+        raise ValueError(f"volume {reply.name!r}: {len(raw)} bytes for shape {shape} "
+                         f"({reply.dtype}): expected {expected}")
+    return Volume(
+        np.frombuffer(raw, dtype=dtype).reshape(shape).copy(),
+        np.asarray(reply.spacing_mm, dtype=np.float64),
+        np.asarray(reply.origin_mm, dtype=np.float64),
+        np.asarray(reply.directions, dtype=np.float64),
+    )

@@ -49,6 +49,7 @@ GUIDANCE_COMMANDS: tuple[str, ...] = (
     "cancel",
     "calibration",
     "frame",
+    "volume",
 )
 """The guidance service's commands an operator may send (``sim_scene`` is the simulator's)."""
 

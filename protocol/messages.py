@@ -280,6 +280,29 @@ class CalibrationReply(Message):
 Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 
 
+class VolumeRequest(Request):
+    """``volume``: a stored scan's voxels, for a workstation that cannot read the guidance
+    computer's disk."""
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+    """The scan's name (its NRRD's stem under the scans folder)."""
+
+
+class VolumeReply(Message):
+    """A volume in R: ``data[i, j, k]`` C-ordered, zlib-compressed, base64; the grid as in
+    calib.reconstruct.VolumeGrid (origin = centre of voxel 0, directions' columns = the index
+    axes in R)."""
+
+    name: str
+    shape: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=3, max_length=3)]
+    dtype: Literal["uint8", "float32"]
+    spacing_mm: Vec3
+    origin_mm: Vec3
+    directions: Annotated[list[Vec3], Field(min_length=3, max_length=3)]
+    data_zlib_base64: str
+
+
+
 class ScanRequest(Request):
     """A robotic 3-D scan. Rotary: rz (about the probe axis) from ``start`` to ``stop`` by
     ``step`` degrees; linear: d (along the insertion axis) in mm. Other joints stay put."""

@@ -19,6 +19,7 @@ from drivers.volume_io import read_volume
 from protocol.client import RobotClient, call
 from protocol.errors import (
     InterlockError,
+    InvalidArgumentError,
     NotFoundError,
     NotPermittedError,
     OutOfLimitsError,
@@ -36,6 +37,8 @@ from protocol.messages import (
     ScanRequest,
     SimSceneRequest,
     TargetRequest,
+    VolumeReply,
+    VolumeRequest,
 )
 from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
@@ -247,3 +250,33 @@ def test_job_deadman_cancels_when_the_starter_dies(rig: StackRig) -> None:
     assert st.progress.state is JobState.CANCELLED
     assert rig.robot.state().mode is RobotMode.STOPPED
     assert latency < 2.0
+
+
+def test_volume_command_serves_a_stored_scan(rig: StackRig) -> None:
+    """A workstation on another computer gets a scan's voxels and grid over zenoh, exactly
+    as stored (the NRRD's T_LPS_R undone: in R)."""
+    from calib.reconstruct import Volume
+    from drivers.volume_io import volume_from_reply, write_volume
+
+    rng = np.random.default_rng(7)
+    data = rng.integers(0, 255, size=(40, 31, 23), dtype=np.uint8)
+    c, s_ = math.cos(0.3), math.sin(0.3)
+    dirs = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    truth = Volume(data, np.array([0.5, 0.6, 0.7]), np.array([-10.0, 4.0, 30.0]), dirs)
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    write_volume(Path(rig.config.guidance.storage_dir) / "scans" / "remote.nrrd", truth, T)
+    reply = call(rig.session, K.guidance_cmd("volume", ME), VolumeRequest(name="remote"),
+                 VolumeReply, 10.0)
+    got = volume_from_reply(reply)
+    assert reply.name == "remote" and got.data.dtype == np.uint8
+    assert np.array_equal(got.data, data)
+    assert np.allclose(got.spacing_mm, truth.spacing_mm) and np.allclose(got.origin_mm,
+                                                                           truth.origin_mm)
+    assert np.allclose(got.directions, dirs)
+    with pytest.raises(NotFoundError, match="no scan 'absent'"):
+        call(rig.session, K.guidance_cmd("volume", ME), VolumeRequest(name="absent"),
+             VolumeReply, 5.0)
+    with pytest.raises(InvalidArgumentError, match="name"):
+        call(rig.session, K.guidance_cmd("volume", ME),
+             VolumeRequest.model_construct(client=ME, name="../../etc/passwd"), VolumeReply, 5.0)

@@ -5,6 +5,7 @@ are a fake here; tests/test_workstation_e2e.py runs the real stack in a browser.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
@@ -92,6 +93,7 @@ class FakeBridge:
         self.errors: dict[str, Exception] = {}
         self.lock = threading.Lock()
         self.watching = False
+        self.volumes: dict[str, Any] = {}
 
     def subscribe(self, sink: Any) -> None:
         self.sink = sink
@@ -131,6 +133,10 @@ class FakeBridge:
             return JobReply(job=st)
         if name == "sim_scene":
             return JobsReply(jobs=[])
+        if name == "volume":
+            if request.name not in self.volumes:
+                raise NotFoundError(f"no scan {request.name!r}")
+            return self.volumes[request.name]
         raise AssertionError(f"unexpected guidance command {name}")
 
     def commands(self) -> list[Any]:
@@ -422,6 +428,33 @@ def test_click_plans_then_confirm_moves(bridge: FakeBridge) -> None:
     assert len(targets) == 2
     go = targets[1]
     assert (go.move, go.volume, go.voxel, go.speed_scale) == (True, "scan-1", [2.0, 4.0, 4.0], 0.5)
+
+
+def test_a_scan_not_on_this_machine_is_fetched_from_the_guidance_service(
+    bridge: FakeBridge,
+) -> None:
+    """The workstation on another computer than the guidance service: the scan's path is not
+    readable here, so its voxels come over the ``volume`` command; an unknown scan is a
+    readable error on the page, not a crash."""
+    from calib.reconstruct import Volume
+    from drivers.volume_io import volume_reply
+
+    data = np.arange(6 * 5 * 4, dtype=np.uint8).reshape(6, 5, 4)
+    vol = Volume(data, np.array([0.5, 0.5, 1.0]), np.array([1.0, 2.0, 3.0]), np.eye(3))
+    bridge.volumes["scan-2"] = volume_reply(vol, "scan-2", 1 << 20)
+    hub = Hub(bridge, TOKEN, client_prefix="t", poll_s=0.1)  # type: ignore[arg-type]
+
+    async def load(path: str, name: str) -> None:
+        await hub.load_volume(path, name)
+
+    asyncio.run(load("/nowhere/scans/scan-2.nrrd", "scan-2"))
+    assert hub.volume is not None and hub.volume.name == "scan-2"
+    assert np.array_equal(hub.volume.data, data) and hub.volume.spacing_mm == (0.5, 0.5, 1.0)
+    assert hub.volume_info is not None and hub.volume_info["shape"] == [6, 5, 4]
+    asked = [e[3].name for e in bridge.log if e[0] == "guidance" and e[2] == "volume"]
+    assert asked == ["scan-2"]
+    asyncio.run(load("/nowhere/scans/gone.nrrd", ""))  # the stem names the scan
+    assert hub.volume.name == "scan-2"  # the last good one stays shown
 
 
 def test_observer_may_navigate_slices_but_not_target(bridge: FakeBridge) -> None:

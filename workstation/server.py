@@ -68,6 +68,8 @@ from protocol.messages import (
     ScanRequest,
     SimSceneRequest,
     TargetRequest,
+    VolumeReply,
+    VolumeRequest,
 )
 from workstation.geometry import AXES, VolumeView, calibration_summary
 
@@ -412,21 +414,30 @@ class Hub:
             self.broadcast({"t": "calibration", **summary})
 
     async def load_volume(self, path: str, name: str) -> None:
-        def work() -> VolumeView:
-            from drivers.volume_io import read_volume
+        """Show the scan at ``path``: read from this machine's disk when the guidance service
+        runs here, else fetched from it (the ``volume`` command)."""
+        stem = name or Path(path).stem
 
-            vol = read_volume(path)
-            return VolumeView(name or Path(path).stem, np.asarray(vol.data),
+        def work() -> VolumeView:
+            from drivers.volume_io import read_volume, volume_from_reply
+
+            try:
+                vol = read_volume(path)
+            except OSError:  # not on this machine: ask the guidance computer
+                reply = self.bridge.guidance(
+                    self.hub_id, "volume", VolumeRequest(client=self.hub_id, name=stem),
+                    VolumeReply, timeout_s=30.0)
+                vol = volume_from_reply(reply)
+            return VolumeView(stem, np.asarray(vol.data),
                               tuple(map(float, vol.spacing_mm)),  # type: ignore[arg-type]
                               tuple(map(float, vol.origin_mm)),  # type: ignore[arg-type]
                               np.asarray(vol.directions, dtype=np.float64))
 
         try:
             view = await self.run(work)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, TrusbotError) as exc:
             self.broadcast({"t": "error", "code": "not_found",
-                            "message": f"the scan {path} cannot be read from this workstation "
-                                       f"({exc}); slices are shown for scans on this machine"})
+                            "message": f"the scan {stem} cannot be shown: {exc}"})
             return
         self.volume = view
         self.volume_info = {"name": view.name, "shape": list(view.shape),

@@ -68,6 +68,11 @@ def slice_calibration(store: CalibrationStore, depth_mm: float,
                             calibration_id=str(doc["id"]))
 
 
+def scans_dir(config: RobotConfig) -> Path:
+    """Where the scans' NRRD files are stored (``<storage_dir>/scans/<name>.nrrd``)."""
+    return Path(config.guidance.storage_dir) / "scans"
+
+
 class GuidanceJobs:
     """Shared plumbing of the scan-based jobs."""
 
@@ -80,7 +85,7 @@ class GuidanceJobs:
         self.kin = kinematics
         self.store = store
         self.current_depth = current_depth
-        self.scans_dir = Path(config.guidance.storage_dir) / "scans"
+        self.scans_dir = scans_dir(config)
 
     # ------------------------------------------------------------------ helpers
     def _require_ready(self, what: str) -> list[float]:

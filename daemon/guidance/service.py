@@ -22,14 +22,15 @@ from daemon.guidance.frames import FrameSource, png_bytes
 from daemon.guidance.handeye_job import start_handeye_job
 from daemon.guidance.jobs import Job, JobRunner
 from daemon.guidance.probe_job import ProbeCalibrationJob
-from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
+from daemon.guidance.scan_job import GuidanceJobs, scans_dir, slice_calibration
 from daemon.guidance.store import CalibrationStore
 from daemon.guidance.validate_job import run_validation
 from daemon.kinematics import kinematics_from_config
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
+from drivers.volume_io import read_volume, volume_reply
 from protocol.client import RobotClient
-from protocol.codec import encode, encoding_of
+from protocol.codec import MAX_REPLY_BYTES, encode, encoding_of
 from protocol.errors import (
     BusyError,
     InvalidArgumentError,
@@ -56,6 +57,8 @@ from protocol.messages import (
     SimSceneRequest,
     TargetRequest,
     ValidateRequest,
+    VolumeReply,
+    VolumeRequest,
 )
 from protocol.presence import watch_presence
 from protocol.zenoh_config import open_session
@@ -233,6 +236,15 @@ class GuidanceService:
         def calibrate_handeye(r: CalibrateHandEyeRequest) -> JobReply:
             return JobReply(job=start_handeye_job(self, r).status())
 
+        def volume(r: VolumeRequest) -> VolumeReply:
+            path = scans_dir(self.config) / f"{r.name}.nrrd"
+            if not path.is_file():
+                raise NotFoundError(f"no scan {r.name!r}", {"field": "name", "name": r.name})
+            try:
+                return volume_reply(read_volume(path), r.name, MAX_REPLY_BYTES)
+            except ValueError as exc:
+                raise InvalidArgumentError(str(exc), {"field": "name", "name": r.name}) from None
+
         def jobs(r: JobRequest) -> JobsReply:
             if r.job_id is not None:
                 return JobsReply(jobs=[self.jobs.get(r.job_id).status()])
@@ -306,6 +318,7 @@ class GuidanceService:
 
         return [
             Command(k("frame"), EmptyRequest, frame),
+            Command(k("volume"), VolumeRequest, volume),
             Command(k("scan"), ScanRequest, scan),
             Command(k("calibrate_needle"), CalibrateNeedleRequest, calibrate_needle),
             Command(k("target"), TargetRequest, target),
