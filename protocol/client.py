@@ -78,11 +78,18 @@ class RobotClient:
         system: str = "sim",
         client_id: str = "cli",
         timeout_s: float = 5.0,
+        for_client: str | None = None,
     ) -> None:
         self.session = session
         self.keys = Keys(system)
         self.client_id = client_id
         self.timeout_s = timeout_s
+        self.for_client = for_client
+        """A delegate's moves and homing are for this client (``acting_for``)."""
+
+    def acting_for(self, client: str) -> RobotClient:
+        """This client (a delegate: the guidance service) moving the robot for ``client``."""
+        return RobotClient(self.session, self.keys.system, self.client_id, self.timeout_s, client)
 
     def declare_presence(self) -> zenoh.LivelinessToken:
         """Declare ``alive/<client_id>``: from then on the robot service stops any motion this
@@ -112,7 +119,8 @@ class RobotClient:
         return self._cmd("disable", self._empty())
 
     def home(self, watchdog_s: float = 30.0) -> CommandReply:
-        return self._cmd("home", HomeRequest(client=self.client_id, watchdog_s=watchdog_s))
+        return self._cmd("home", HomeRequest(client=self.client_id, watchdog_s=watchdog_s,
+                                             for_client=self.for_client))
 
     def move_joints(
         self, q: Sequence[float], speed_scale: float = 1.0, watchdog_s: float = 2.0
@@ -123,6 +131,7 @@ class RobotClient:
             q=[float(x) for x in q],
             speed_scale=speed_scale,
             watchdog_s=watchdog_s,
+            for_client=self.for_client,
         )
         return self._cmd("move_joints", req)
 
@@ -134,6 +143,7 @@ class RobotClient:
             T_R_P=[[float(x) for x in row] for row in T_R_P],
             speed_scale=speed_scale,
             watchdog_s=watchdog_s,
+            for_client=self.for_client,
         )
         return self._cmd("move_pose", req)
 

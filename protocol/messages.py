@@ -40,6 +40,9 @@ class HomeRequest(Request):
     """Home all axes with the homing method of each joint's config."""
 
     watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 30.0
+    for_client: ClientId | None = None
+    """Set by a delegate (the guidance service) to the client it moves the robot for: that
+    client must command the robot, or becomes its commander while no one does."""
 
 
 class MoveJointsRequest(Request):
@@ -48,6 +51,9 @@ class MoveJointsRequest(Request):
     q: Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+    for_client: ClientId | None = None
+    """Set by a delegate (the guidance service) to the client it moves the robot for: that
+    client must command the robot, or becomes its commander while no one does."""
 
 
 class MovePoseRequest(Request):
@@ -59,6 +65,9 @@ class MovePoseRequest(Request):
     ]
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+    for_client: ClientId | None = None
+    """Set by a delegate (the guidance service) to the client it moves the robot for: that
+    client must command the robot, or becomes its commander while no one does."""
 
 
 class SetInterlockRequest(Request):

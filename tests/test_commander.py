@@ -205,3 +205,35 @@ def test_a_late_handled_disappearance_spares_what_came_after(ready: ServiceRig) 
     assert st.mode is RobotMode.MOVING and st.commander == "ws1"
     assert ctrl.client_gone("ws1", time.monotonic()) is True
     assert ready.client.state().mode is RobotMode.STOPPED
+
+
+def test_a_job_starter_commands_through_the_delegate(ready: ServiceRig) -> None:
+    """The guidance service moves the robot for a job's starter (``for_client``): only for the
+    commander, and while no one commands, the starter becomes the commander, so no one else
+    can slip a move in between the job's moves without a takeover."""
+    _, guidance = _second(ready, "guidance")
+    job_of_ws3 = guidance.acting_for("ws3")
+    _, ws3 = _second(ready, "ws3")
+    _, ws2 = _second(ready, "ws2")
+    t0 = time.time()
+    with pytest.raises(NotPermittedError, match="commanded by 'ws1'"):
+        job_of_ws3.move_joints(GOAL)  # ws1 commands: not for ws3
+    with pytest.raises(NotPermittedError, match="not a delegate") as exc:
+        ws2.acting_for("ws1").move_joints(GOAL)  # only a delegate acts for another client
+    assert exc.value.details["field"] == "for_client"
+    _no_motion_since(ready, t0)
+    # ws1 goes: no one commands; the job's first move makes its starter the commander
+    ready.client.declare_presence().undeclare()
+    wait_for(lambda: ready.client.state().commander is None, timeout_s=3.0,
+             what="commander released")
+    r = job_of_ws3.move_joints([0.0, 0.0, math.radians(5), 2.0])
+    assert r.move_id is not None
+    assert ready.client.state().commander == "ws3"
+    ws3.wait_motion(r.move_id)
+    t1 = time.time()
+    with pytest.raises(NotPermittedError, match="commanded by 'ws3'"):
+        ws2.move_joints(GOAL)  # between the job's moves
+    _no_motion_since(ready, t1)
+    r = job_of_ws3.move_joints([0.0, 0.0, 0.0, 0.0])  # the job goes on
+    assert r.move_id is not None
+    ws3.wait_motion(r.move_id)

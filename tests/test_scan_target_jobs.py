@@ -104,6 +104,24 @@ def test_only_the_robots_commander_starts_a_job(rig: StackRig) -> None:
     assert _wait(rig, job_id).progress.state is JobState.DONE
 
 
+def test_a_job_started_while_no_one_commands_makes_its_starter_the_commander(
+    rig: StackRig,
+) -> None:
+    """The job's moves go through the guidance delegate *for* its starter: once it moves, no
+    one else can slip a move in between the job's moves without a takeover."""
+    _true_probe_calibration(rig)
+    ws1 = RobotClient(rig.session, client_id=ME)
+    ws1.declare_presence().undeclare()  # ws1 goes: no one commands
+    wait_for(lambda: rig.robot.state().commander is None, timeout_s=3.0, what="no commander")
+    job_id = _start(rig, "scan", ScanRequest(client="ws2", start=-20, stop=20, step=1,
+                                             spacing_mm=1.0))
+    wait_for(lambda: rig.robot.state().commander == "ws2", timeout_s=20.0,
+             what="the job's starter in charge")
+    with pytest.raises(NotPermittedError, match="commanded by 'ws2'"):
+        RobotClient(rig.session, client_id="ws3").move_joints([0.0, 0.0, 0.0, 5.0])
+    assert _wait(rig, job_id).progress.state is JobState.DONE
+
+
 def test_scan_beyond_joint_limits_is_refused_naming_the_field(rig: StackRig) -> None:
     _true_probe_calibration(rig)
     job = _start(rig, "scan", ScanRequest(start=-100, stop=0, step=5))

@@ -278,7 +278,8 @@ def start_handeye_job(svc: Any, req: CalibrateHandEyeRequest) -> Job:
             {"model": config.kinematics.model})
     assert svc.robot is not None and svc.frames is not None
     job = HandEyeCalibrationJob(
-        config, svc.robot, svc.frames, ScannerControl(config, svc.sim_world),
+        config, svc.robot.acting_for(req.client), svc.frames,
+        ScannerControl(config, svc.sim_world),
         lambda result, prov: str(svc.store.save("handeye", result, prov)))
     started: Job = svc.jobs.start("calibrate_handeye", lambda ctx: job.run(ctx, req),
                                   req.client)

@@ -223,7 +223,7 @@ class GuidanceService:
             self._trus_only("calibrate_probe")
             job = ProbeCalibrationJob(
                 self.config,
-                self.robot,
+                self.robot.acting_for(r.client),
                 self.frames,
                 self.kinematics,
                 self.set_depth,
@@ -270,27 +270,28 @@ class GuidanceService:
                 calibration=self.store.load(r.kind, r.id), active=self.store.active_ids()
             )
 
-        def scan_jobs(job: str) -> GuidanceJobs:
+        def scan_jobs(job: str, client: str) -> GuidanceJobs:
             assert self.robot is not None and self.frames is not None
             self._trus_only(job)
-            return GuidanceJobs(self.config, self.robot, self.frames, self.kinematics,
+            return GuidanceJobs(self.config, self.robot.acting_for(client), self.frames,
+                                self.kinematics,
                                 self.store, self.current_depth)
 
         def scan(r: ScanRequest) -> JobReply:
-            gj = scan_jobs("scan")
+            gj = scan_jobs("scan", r.client)
             slice_calibration(self.store, self.current_depth())  # refuse at once, not in a job
             job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r), r.client)
             return JobReply(job=job.status())
 
         def calibrate_needle(r: CalibrateNeedleRequest) -> JobReply:
-            gj = scan_jobs("calibrate_needle")
+            gj = scan_jobs("calibrate_needle", r.client)
             slice_calibration(self.store, self.current_depth())
             started = self.jobs.start(
                 "calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def target(r: TargetRequest) -> JobReply:
-            gj = scan_jobs("target")
+            gj = scan_jobs("target", r.client)
             gj.target_point(r)  # bad targets are refused here, with the field named
             gj.active_guide()
             job = self.jobs.start("target", lambda ctx: gj.target(ctx, r), r.client)
@@ -300,7 +301,7 @@ class GuidanceService:
             if self.sim_world is None:
                 raise NotFoundError("validate runs the paper's experiments on the simulated "
                                     "world: start the services with --sim")
-            gj = scan_jobs("validate")
+            gj = scan_jobs("validate", r.client)
             slice_calibration(self.store, self.current_depth())
             gj.active_guide()
             world = self.sim_world

@@ -569,6 +569,22 @@ class RobotController:
             {"commander": c, "client": client},
         )
 
+    def _authorize_motion(self, client: str, for_client: str | None, action: str) -> str:
+        """:meth:`_authorize` for a motion; returns who is in charge of it. A delegate moving
+        the robot for ``for_client`` (a job's starter) acts with that client's rights: the
+        starter must command the robot, or becomes its commander while no one does, so that
+        no one else can slip a move in between the job's moves. Call with the lock held."""
+        if for_client is None or for_client == client:
+            self._authorize(client, action)
+            return client
+        if client not in self.config.access.delegates:
+            raise NotPermittedError(
+                f"{client!r} is not a delegate and cannot {action} for {for_client!r}",
+                {"field": "for_client", "client": client},
+            )
+        self._authorize(for_client, action)
+        return for_client
+
     def _take_charge(self, client: str) -> None:
         """``client`` commands from now on (delegates act for the commander instead)."""
         if client in self.config.access.delegates:
@@ -768,11 +784,16 @@ class RobotController:
         return goal
 
     def move_joints(
-        self, client: str, q: list[float], speed_scale: float, watchdog_s: float
+        self,
+        client: str,
+        q: list[float],
+        speed_scale: float,
+        watchdog_s: float,
+        for_client: str | None = None,
     ) -> tuple[RobotState, int, float]:
         goal = self._check_goal(client, "move_joints", q)  # safety 1
         with self._lock:
-            self._authorize(client, "move")
+            in_charge = self._authorize_motion(client, for_client, "move")
             self._require(RobotMode.ENABLED, action="move")
             if not all(ax.homed for ax in self.axes):  # safety 9
                 unhomed = [ax.name for ax in self.axes if not ax.homed]
@@ -796,7 +817,7 @@ class RobotController:
                 self._move_seq, "move", goal, traj, now, client, watchdog_s, now + watchdog_s
             )
             self._last_step = (start.copy(), now)
-            self._take_charge(client)
+            self._take_charge(in_charge)
             self._set_mode(RobotMode.MOVING, f"move {self._move_seq} by {client}")
             state = self._state_locked(now)
         self.events.emit(
@@ -809,7 +830,12 @@ class RobotController:
         return state, self._move_seq, traj.duration_s
 
     def move_pose(
-        self, client: str, T_R_P: list[list[float]], speed_scale: float, watchdog_s: float
+        self,
+        client: str,
+        T_R_P: list[list[float]],
+        speed_scale: float,
+        watchdog_s: float,
+        for_client: str | None = None,
     ) -> tuple[RobotState, int, float]:
         lower = tuple(ax.lower for ax in self.axes)
         upper = tuple(ax.upper for ax in self.axes)
@@ -823,14 +849,18 @@ class RobotController:
             ) from None
         except ValueError as exc:
             raise InvalidArgumentError(f"field 'T_R_P': {exc}", {"field": "T_R_P"}) from None
-        return self.move_joints(client, [float(x) for x in q], speed_scale, watchdog_s)
+        return self.move_joints(
+            client, [float(x) for x in q], speed_scale, watchdog_s, for_client
+        )
 
-    def home(self, client: str, watchdog_s: float) -> tuple[RobotState, int, float]:
+    def home(
+        self, client: str, watchdog_s: float, for_client: str | None = None
+    ) -> tuple[RobotState, int, float]:
         moving_methods = [
             ax.name for ax in self.axes if self._joint_cfg(ax.name).homing_method in (17, 18)
         ]
         with self._lock:
-            self._authorize(client, "home")
+            in_charge = self._authorize_motion(client, for_client, "home")
             self._require(RobotMode.ENABLED, action="home")
             if self._interlocks.needle_inserted and moving_methods:
                 raise InterlockError(
@@ -851,7 +881,7 @@ class RobotController:
                 now + watchdog_s,
             )
             self._motion = m
-            self._take_charge(client)
+            self._take_charge(in_charge)
             self._set_mode(RobotMode.HOMING, f"home {m.move_id} by {client}")
             state = self._state_locked(now)
         self.events.emit("command", f"home {m.move_id} by {client}", client=client)

@@ -165,16 +165,18 @@ class RobotService:
             return reply("clear_fault", ctrl.clear_fault(r.client), "cleared")
 
         def home(r: HomeRequest) -> CommandReply:
-            st, mid, dur = ctrl.home(r.client, r.watchdog_s)
+            st, mid, dur = ctrl.home(r.client, r.watchdog_s, r.for_client)
             return reply("home", st, "homing started", mid, dur)
 
         def move_joints(r: MoveJointsRequest) -> CommandReply:
-            st, mid, dur = ctrl.move_joints(r.client, list(r.q), r.speed_scale, r.watchdog_s)
+            st, mid, dur = ctrl.move_joints(
+                r.client, list(r.q), r.speed_scale, r.watchdog_s, r.for_client
+            )
             return reply("move_joints", st, "moving", mid, dur)
 
         def move_pose(r: MovePoseRequest) -> CommandReply:
             st, mid, dur = ctrl.move_pose(
-                r.client, [list(x) for x in r.T_R_P], r.speed_scale, r.watchdog_s
+                r.client, [list(x) for x in r.T_R_P], r.speed_scale, r.watchdog_s, r.for_client
             )
             return reply("move_pose", st, "moving", mid, dur)
 
