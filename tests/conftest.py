@@ -10,9 +10,14 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 import pytest
+
+if TYPE_CHECKING:
+    from tests.service_rig import ServiceRig
 
 _counter = itertools.count()
 
@@ -138,3 +143,23 @@ def no_leaked_threads() -> Iterator[None]:
             break
         time.sleep(0.05)
     assert not leaked, f"test leaked threads: {[t.name for t in leaked]}"
+
+
+@pytest.fixture
+def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
+    """The robot service started (DISABLED) with its drives, recorder and a ``ws1`` client."""
+    from tests.service_rig import ServiceRig
+
+    rig = ServiceRig(channel, tmp_path)
+    try:
+        rig.wait_started()
+        yield rig
+    finally:
+        rig.close()
+
+
+@pytest.fixture
+def ready(svc: ServiceRig) -> ServiceRig:
+    """:func:`svc` enabled and homed by ``ws1``, which therefore commands the robot."""
+    svc.enable_home()
+    return svc

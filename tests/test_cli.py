@@ -4,26 +4,13 @@ in a second terminal, in degrees and millimetres."""
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from client.cli import app
-from protocol.messages import RobotMode
-from tests.robot_rig import wait_for
-from tests.test_robot_service import ServiceRig
-
-
-@pytest.fixture
-def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
-    rig = ServiceRig(channel, tmp_path)
-    try:
-        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
-        yield rig
-    finally:
-        rig.close()
+from tests.service_rig import ServiceRig
 
 
 def _run(svc: ServiceRig, *args: str) -> tuple[int, str]:

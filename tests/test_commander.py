@@ -9,8 +9,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
@@ -22,25 +20,10 @@ from protocol.keys import Keys
 from protocol.messages import ErrorReply, RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
 from tests.robot_rig import wait_for
-from tests.test_robot_service import ServiceRig, _no_motion_since
+from tests.service_rig import ServiceRig, no_motion_since
 
 KEYS = Keys("sim")
 GOAL = [math.radians(30), math.radians(10), math.radians(60), 60.0]
-
-
-@pytest.fixture
-def ready(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
-    """The robot service enabled and homed by ``ws1``, which therefore commands it."""
-    rig = ServiceRig(channel, tmp_path)
-    try:
-        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
-        rig.client.enable()
-        r = rig.client.home()
-        assert r.move_id is not None
-        rig.client.wait_motion(r.move_id, timeout_s=10.0)
-        yield rig
-    finally:
-        rig.close()
 
 
 def _second(rig: ServiceRig, name: str) -> tuple[object, RobotClient]:
@@ -67,7 +50,7 @@ def test_the_name_in_the_key_is_the_caller(ready: ServiceRig) -> None:
     err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
     assert err.code is ErrorCode.INVALID_ARGUMENT
     assert err.details["field"] == "client" and err.details["caller"] == "ws1"
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
 
 
 def test_a_key_without_a_caller_is_refused(ready: ServiceRig) -> None:
@@ -79,7 +62,7 @@ def test_a_key_without_a_caller_is_refused(ready: ServiceRig) -> None:
             assert r.err is not None, key
             body = decode(r.err.payload.to_bytes(), ErrorReply)
             assert body.code is ErrorCode.INVALID_ARGUMENT, key
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
 
 
 def test_another_workstation_cannot_command_but_can_stop(ready: ServiceRig) -> None:
@@ -94,7 +77,7 @@ def test_another_workstation_cannot_command_but_can_stop(ready: ServiceRig) -> N
         with pytest.raises(NotPermittedError, match="commanded by 'ws1'") as exc:
             attempt()
         assert exc.value.details == {"commander": "ws1", "client": "ws2"}
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
     # anyone may stop (and set the needle interlock, which only refuses motion)
     r = ready.client.move_joints(GOAL, speed_scale=0.3, watchdog_s=10.0)
     time.sleep(0.2)
@@ -221,7 +204,7 @@ def test_a_job_starter_commands_through_the_delegate(ready: ServiceRig) -> None:
     with pytest.raises(NotPermittedError, match="not a delegate") as exc:
         ws2.acting_for("ws1").move_joints(GOAL)  # only a delegate acts for another client
     assert exc.value.details["field"] == "for_client"
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
     # ws1 goes: no one commands; the job's first move makes its starter the commander
     ready.client.declare_presence().undeclare()
     wait_for(lambda: ready.client.state().commander is None, timeout_s=3.0,
@@ -233,7 +216,7 @@ def test_a_job_starter_commands_through_the_delegate(ready: ServiceRig) -> None:
     t1 = time.time()
     with pytest.raises(NotPermittedError, match="commanded by 'ws3'"):
         ws2.move_joints(GOAL)  # between the job's moves
-    _no_motion_since(ready, t1)
+    no_motion_since(ready, t1)
     r = job_of_ws3.move_joints([0.0, 0.0, 0.0, 0.0])  # the job goes on
     assert r.move_id is not None
     ws3.wait_motion(r.move_id)

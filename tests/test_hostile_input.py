@@ -41,8 +41,8 @@ from protocol.messages import (
     TakeControlRequest,
 )
 from tests.robot_rig import Rig, rpdo_frames, wait_for
+from tests.service_rig import ServiceRig, no_new_targets
 from tests.stack_rig import StackRig
-from tests.test_robot_service import ServiceRig
 
 KEYS = Keys("sim")
 ME = "ws1"  # the rig's client, which commands the robot: only validation stands in the way
@@ -130,29 +130,10 @@ def _valid(name: str, payload: bytes) -> bool:
     return True
 
 
-@pytest.fixture
-def ready(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
-    rig = ServiceRig(channel, tmp_path)
-    try:
-        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
-        rig.client.enable()
-        r = rig.client.home()
-        assert r.move_id is not None
-        rig.client.wait_motion(r.move_id, timeout_s=10.0)
-        yield rig
-    finally:
-        rig.close()
-
-
 def _assert_held(rig: ServiceRig, t0: float) -> None:
+    no_new_targets(rig, t0)
     ctrl = rig.service.controller
-    assert ctrl is not None
-    rig.recorder.flush()
-    frames = rig.recorder.since(t0)
-    for ax in ctrl.axes:
-        sent = {tgt for _, _, tgt in rpdo_frames(frames, ax.drive.node_id)}
-        assert sent <= {ax.drive.target_counts}, f"{ax.name} got new targets {sent}"
-    assert ctrl.mode is RobotMode.ENABLED, ctrl.mode
+    assert ctrl is not None and ctrl.mode is RobotMode.ENABLED, ctrl.mode
 
 
 def _check_reply(rig: ServiceRig, name: str, payload: bytes) -> None:

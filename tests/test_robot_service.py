@@ -8,15 +8,11 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Iterator
-from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
-import zenoh
 from zenoh import ext as zext
 
-from daemon.robot.service import RobotService
 from protocol.client import RobotClient
 from protocol.codec import decode
 from protocol.errors import (
@@ -29,66 +25,11 @@ from protocol.errors import (
 from protocol.keys import Keys
 from protocol.messages import ErrorReply, RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session
-from simulators.robot_world import SimRobotWorld
-from tests.conftest import BusRecorder, free_port
-from tests.robot_rig import make_config, rpdo_frames, wait_for
+from tests.conftest import free_port
+from tests.robot_rig import wait_for
+from tests.service_rig import ServiceRig, no_motion_since
 
 KEYS = Keys("sim")
-
-
-class ServiceRig:
-    def __init__(self, channel: str, tmp_path: Path) -> None:
-        self.port = free_port()
-        self.config = make_config(channel, tmp_path, port=self.port)
-        self.stack = ExitStack()
-        try:
-            self.recorder = BusRecorder(channel)
-            self.stack.callback(self.recorder.close)
-            self.world = self.stack.enter_context(SimRobotWorld(self.config))
-            self.service = self.stack.enter_context(RobotService(self.config))
-            settings = ZenohSettings(connect=[f"tcp/127.0.0.1:{self.port}"])
-            self.session: zenoh.Session = self.stack.enter_context(open_session(settings))
-        except BaseException:
-            self.stack.close()
-            raise
-        self.client = RobotClient(self.session, client_id="ws1", timeout_s=5.0)
-
-    def raw(self, key: str, payload: bytes) -> list[zenoh.Reply]:
-        return list(self.session.get(key, payload=payload, timeout=3.0))
-
-    def close(self) -> None:
-        self.stack.close()
-
-
-@pytest.fixture
-def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
-    rig = ServiceRig(channel, tmp_path)
-    try:
-        wait_for(lambda: rig.client.state().mode is RobotMode.DISABLED, what="start-up")
-        yield rig
-    finally:
-        rig.close()
-
-
-@pytest.fixture
-def ready(svc: ServiceRig) -> ServiceRig:
-    svc.client.enable()
-    r = svc.client.home()
-    assert r.move_id is not None
-    svc.client.wait_motion(r.move_id, timeout_s=10.0)
-    return svc
-
-
-def _no_motion_since(rig: ServiceRig, t0: float) -> None:
-    time.sleep(0.15)  # time for a wrong motion to show
-    rig.recorder.flush()
-    ctrl = rig.service.controller
-    assert ctrl is not None
-    frames = rig.recorder.since(t0)
-    for ax in ctrl.axes:
-        sent = {tgt for _, _, tgt in rpdo_frames(frames, ax.drive.node_id)}
-        assert sent <= {ax.drive.target_counts}, f"{ax.name} got new targets {sent}"
-    assert ctrl.mode is RobotMode.ENABLED
 
 
 def test_client_drives_the_robot(ready: ServiceRig) -> None:
@@ -156,7 +97,7 @@ def test_bad_move_input_refused_naming_field_nothing_sent(
     err = decode(replies[0].err.payload.to_bytes(), ErrorReply)
     assert err.code in (ErrorCode.INVALID_ARGUMENT, ErrorCode.OUT_OF_LIMITS)
     assert field in err.message or field in json.dumps(err.details)
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
 
 
 def test_wildcard_selector_gets_errors_never_motion(ready: ServiceRig) -> None:
@@ -173,7 +114,7 @@ def test_wildcard_selector_gets_errors_never_motion(ready: ServiceRig) -> None:
         assert all(r.err is not None for r in replies), selector
         codes = {decode(r.err.payload.to_bytes(), ErrorReply).code for r in replies if r.err}
         assert codes == {ErrorCode.INVALID_ARGUMENT}
-    _no_motion_since(ready, t0)
+    no_motion_since(ready, t0)
 
 
 def test_unknown_command_is_not_found(ready: ServiceRig) -> None:
