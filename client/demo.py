@@ -4,6 +4,10 @@ It drives the services through the public client only, exactly as a workstation 
 enable, home, a few joint moves with progress, the needle interlock refusing motion, the
 probe calibration, the needle-guide calibration, a rotary 3-D scan of the gelatin phantom,
 targeting its most conspicuous inclusion, then stop and clear: calibrate -> scan -> target.
+
+On a fixed-probe system (``[kinematics] model = "arm6"``, e.g. ``--config
+daemon/sim_arm6.toml``) it runs the second paper instead: enable, home, a joint move, the
+hand-eye self-calibration (20 fit + 5 validation poses), the interlock, stop and clear.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from protocol.client import RobotClient, call
 from protocol.errors import InterlockError, InternalError, TrusbotError
 from protocol.keys import Keys
 from protocol.messages import (
+    CalibrateHandEyeRequest,
     CalibrateNeedleRequest,
     CalibrateProbeRequest,
     JobReply,
@@ -113,6 +118,49 @@ def _needle_scan_target(session: Any, keys: Keys) -> None:
                   f"{res['insertion_depth_mm']:.1f} mm mark")
 
 
+def _handeye(session: Any, keys: Keys, c: RobotClient) -> list[float]:
+    """The arm's part: one joint move, then the hand-eye job; returns a pose (5° from where the
+    arm ends) for the interlock to refuse."""
+    from client.handeye_cli import print_handeye_calibration
+    from daemon.handeye_files import HandEyeCalibration
+
+    st = c.state()
+    q = [j.setpoint for j in st.joints]
+    q[0] += math.radians(10.0)
+    console.rule("move: joint q1 by 10°")
+    r = c.move_joints(q)
+    assert r.move_id is not None
+    end = c.wait_motion(r.move_id, timeout_s=60.0)
+    if (end.last_motion or {}).get("result") != "done":
+        raise InternalError(f"move ended {end.last_motion}")
+    console.rule("hand-eye self-calibration: the rod through the fixed probe's image plane")
+    res = _job(session, keys, "calibrate_handeye", CalibrateHandEyeRequest(client=DEMO_ID))
+    console.print(f"hand-eye calibration {res['calibration_id']} (active)")
+    print_handeye_calibration(HandEyeCalibration.model_validate(res["calibration"]))
+    q = [j.setpoint for j in c.state().joints]
+    q[0] += math.radians(5.0)  # anywhere but where it is
+    return q
+
+
+def _trus(session: Any, keys: Keys, c: RobotClient) -> None:
+    """The TRUS robot's part: moves, probe and needle calibration, scan, target."""
+    for pose in DEMO_POSES_DEG_MM:
+        console.rule(f"move to ry {pose[0]}°, rx {pose[1]}°, rz {pose[2]}°, d {pose[3]} mm")
+        r = c.move_joints(_q(pose))
+        assert r.move_id is not None
+        st = c.wait_motion(r.move_id, timeout_s=60.0)
+        if (st.last_motion or {}).get("result") != "done":
+            raise InternalError(f"move ended {st.last_motion}")
+        err = max(
+            abs(j.position - g) * (180 / math.pi if j.unit == "rad" else 1.0)
+            for j, g in zip(st.joints, _q(pose), strict=True)
+        )
+        console.print(f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)")
+    console.rule("probe calibration (plane rig in the water tank)")
+    _calibrate_probe(session, keys)
+    _needle_scan_target(session, keys)
+
+
 def run_demo(config: RobotConfig) -> int:
     from client.cli import print_state
 
@@ -134,29 +182,16 @@ def run_demo(config: RobotConfig) -> int:
             r = c.home()
             assert r.move_id is not None
             c.wait_motion(r.move_id, timeout_s=60.0)
-            for pose in DEMO_POSES_DEG_MM:
-                console.rule(f"move to ry {pose[0]}°, rx {pose[1]}°, rz {pose[2]}°, d {pose[3]} mm")
-                r = c.move_joints(_q(pose))
-                assert r.move_id is not None
-                st = c.wait_motion(r.move_id, timeout_s=60.0)
-                if (st.last_motion or {}).get("result") != "done":
-                    console.print(f"[red]move ended {st.last_motion}[/red]")
-                    return 1
-                err = max(
-                    abs(j.position - g) * (180 / math.pi if j.unit == "rad" else 1.0)
-                    for j, g in zip(st.joints, _q(pose), strict=True)
-                )
-                console.print(
-                    f"reached in {r.duration_s:.2f} s, worst joint error {err:.3f} (deg/mm)"
-                )
-            console.rule("probe calibration (plane rig in the water tank)")
             keys = Keys(config.system.name)
-            _calibrate_probe(session, keys)
-            _needle_scan_target(session, keys)
+            if config.kinematics.model == "arm6":
+                blocked = _handeye(session, keys, c)
+            else:
+                _trus(session, keys, c)
+                blocked = _q(DEMO_POSES_DEG_MM[0])
             console.rule("needle-inserted interlock")
             c.set_interlock(True)
             try:
-                c.move_joints(_q(DEMO_POSES_DEG_MM[0]))
+                c.move_joints(blocked)
                 console.print("[red]move was accepted with the needle inserted[/red]")
                 return 1
             except InterlockError as exc:
