@@ -136,13 +136,18 @@ def _stop_latencies(ctrl: RobotController, frames: Frames, n: int) -> list[float
             frames.qs.clear()
         t_cmd = time.time()
         ctrl.stop("bench")
-        time.sleep(0.2)
-        with frames.lock:
-            first: dict[int, float] = {}
-            for t, node in frames.qs:
-                first.setdefault(node, t)
-        if set(first) != set(NODES):
-            raise RuntimeError(f"quick stop missing for nodes {set(NODES) - set(first)}")
+        first: dict[int, float] = {}
+
+        def all_seen(first: dict[int, float] = first) -> bool:
+            with frames.lock:
+                for t, node in frames.qs:
+                    first.setdefault(node, t)
+            return set(first) >= set(NODES)
+
+        try:  # (the frames' own timestamps are the figure; this only waits for them)
+            _wait(all_seen, 10.0, "a quick-stop controlword to every drive")
+        except RuntimeError:
+            raise RuntimeError(f"quick stop missing for nodes {set(NODES) - set(first)}") from None
         out.append(max(first.values()) - t_cmd)
         ctrl.clear_fault("bench")
         ctrl.enable("bench")

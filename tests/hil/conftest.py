@@ -14,6 +14,7 @@ from tests.hil.rig import (
     CAPTURE_DIR,
     NODES,
     VCAN,
+    Allowance,
     Capture,
     DriveProcesses,
     vcan_missing_reason,
@@ -21,6 +22,7 @@ from tests.hil.rig import (
 
 _RUN_DIR = CAPTURE_DIR / time.strftime("%Y%m%d-%H%M%S")
 _FAILED_CAPTURES: list[str] = []
+_ALLOWANCE: list[Allowance] = []
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -47,6 +49,9 @@ def pytest_runtest_makereport(
 
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    for a in _ALLOWANCE:
+        terminalreporter.section("hil timing")
+        terminalreporter.write_line(str(a))
     if _FAILED_CAPTURES:
         terminalreporter.section("hil captures of failed tests")
         for p in _FAILED_CAPTURES:
@@ -60,6 +65,24 @@ def drive_procs() -> Iterator[DriveProcesses]:
         yield procs
     finally:
         procs.close()
+
+
+@pytest.fixture(scope="session")
+def allowance(drive_procs: DriveProcesses, request: pytest.FixtureRequest) -> Allowance:
+    """The scheduling allowance of this guest (:class:`Allowance`), measured once, before the
+    first test that needs it, with the drives up; printed and added to the timing bounds."""
+    cap = Capture(_RUN_DIR / "allowance.asc")
+    try:
+        drive_procs.ensure_running(cap)
+        a = Allowance.measure(cap, NODES)
+    finally:
+        cap.close()
+    _ALLOWANCE.append(a)
+    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.write_line("")
+        reporter.write_line(f"hil: {a}")
+    return a
 
 
 @pytest.fixture

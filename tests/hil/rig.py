@@ -8,6 +8,7 @@ bounds are measured on the wire, not on when a Python thread got round to a fram
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import signal
 import socket
@@ -85,12 +86,19 @@ def vcan_missing_reason(channel: str = VCAN) -> str | None:
 
 
 # What the tests look at (kernel acceptance filter of their listener): NMT, SYNC and EMCY
-# (0x000-0x0FF), TPDO1 (0x180-0x1FF), RPDO1 (0x200-0x27F), heartbeats (0x700-0x77F).
-ASSERTED_FRAMES = [
+# (0x000-0x0FF), TPDO1 (0x180-0x1FF), RPDO1 (0x200-0x27F), SDO (0x580-0x67F), heartbeats
+# (0x700-0x77F).
+ASSERTED_FRAMES: list[can.typechecking.CanFilter] = [
     {"can_id": 0x000, "can_mask": 0x700},
     {"can_id": 0x180, "can_mask": 0x780},
     {"can_id": 0x200, "can_mask": 0x780},
+    {"can_id": 0x580, "can_mask": 0x780},
+    {"can_id": 0x600, "can_mask": 0x780},
     {"can_id": 0x700, "can_mask": 0x780},
+]
+# A socket that only sends: its filter matches no frame (one extended id nobody uses).
+NO_FRAMES: list[can.typechecking.CanFilter] = [
+    {"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF, "extended": True}
 ]
 
 
@@ -140,6 +148,7 @@ class Capture(can.Listener):
     def __init__(self, path: Path, channel: str = VCAN) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        self.channel = channel
         self.dump = Candump(path, channel)
         self.bus = can.Bus(interface="socketcan", channel=channel, can_filters=ASSERTED_FRAMES)
         self._frames: dict[int, list[can.Message]] = {}
@@ -202,6 +211,79 @@ def rpdo1(msg: can.Message) -> tuple[int, int]:
 
 def emcy_code(msg: can.Message) -> int:
     return int.from_bytes(bytes(msg.data[:2]), "little")
+
+
+class Allowance:
+    """The guest's scheduling allowance, measured at the start of the run on this machine.
+
+    Over ``duration_s`` with the drive processes running, the capture's candump logging and this
+    process at work: (a) SDO upload round trips to every drive at the loop rate, request to
+    response on the wire (a drive's receive thread waking for a frame and answering); (b) the
+    lateness of every drive heartbeat beyond its configured period (a drive's tick thread);
+    (c) the lateness of this process's own periodic wake-ups at the loop rate (the control
+    loop's timer). ``s`` is the worst of the three: the delay any of these processes was seen
+    to add to a reaction it owed, which the bounds add to the configured timing.
+    """
+
+    def __init__(self, sdo_rtt_s: float, tick_late_s: float, wake_late_s: float) -> None:
+        self.sdo_rtt_s = sdo_rtt_s
+        self.tick_late_s = tick_late_s
+        self.wake_late_s = wake_late_s
+        self.s = max(sdo_rtt_s, tick_late_s, wake_late_s)
+
+    def __str__(self) -> str:
+        return (
+            f"scheduling allowance {self.s * 1e3:.0f} ms (measured: worst drive SDO round trip "
+            f"{self.sdo_rtt_s * 1e3:.1f} ms, worst drive heartbeat lateness "
+            f"{self.tick_late_s * 1e3:.1f} ms, worst loop-rate wake-up lateness "
+            f"{self.wake_late_s * 1e3:.1f} ms)"
+        )
+
+    @classmethod
+    def measure(
+        cls, capture: Capture, nodes: Sequence[int], duration_s: float = 6.0
+    ) -> Allowance:
+        period_s = 1.0 / HIL_TIMING["loop__rate_hz"]
+        hb_s = HIL_TIMING["drive__heartbeat_ms"] / 1e3
+        # requests from a socket of their own: the capture's socket sees them on the wire
+        sender = can.Bus(interface="socketcan", channel=capture.channel, can_filters=NO_FRAMES)
+        try:
+            t0 = time.time()
+            wake_late = 0.0
+            next_t = time.monotonic()
+            while time.time() - t0 < duration_s:
+                for n in nodes:  # SDO upload of the statusword 0x6041:00
+                    sender.send(
+                        can.Message(
+                            arbitration_id=0x600 + n,
+                            data=bytes([0x40, 0x41, 0x60, 0, 0, 0, 0, 0]),
+                            is_extended_id=False,
+                        )
+                    )
+                next_t += period_s
+                delay = next_t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                wake_late = max(wake_late, time.monotonic() - next_t)
+            t1 = time.time()
+        finally:
+            sender.shutdown()
+        time.sleep(1.0)  # the last answers
+        rtt = 0.0
+        tick_late = 0.0
+        for n in nodes:
+            requests = [m.timestamp for m in capture.select(0x600 + n, t0, t1)]
+            responses = [m.timestamp for m in capture.select(0x580 + n, t0)]
+            if not requests or len(responses) < len(requests):
+                raise AssertionError(
+                    f"drive {n} answered {len(responses)} of {len(requests)} SDO requests"
+                )
+            for req, resp in zip(requests, responses, strict=False):
+                rtt = max(rtt, resp - req)
+            hbs = [m.timestamp for m in capture.select(0x700 + n, t0, t1)]
+            for a, b in itertools.pairwise(hbs):
+                tick_late = max(tick_late, b - a - hb_s)
+        return cls(rtt, tick_late, wake_late)
 
 
 class DriveProcesses:

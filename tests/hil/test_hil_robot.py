@@ -36,6 +36,7 @@ from tests.hil.rig import (
     MASTER_ID,
     NODES,
     VCAN,
+    Allowance,
     Capture,
     DriveProcesses,
     ServiceProcess,
@@ -54,13 +55,6 @@ pytestmark = [pytest.mark.hil, pytest.mark.timeout(900)]
 QUICK_STOP_CW = 0x0002
 STOPPED_STATES = (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED)
 GOAL_DEG_MM = (5.0, -3.0, 10.0, 12.0)
-# Scheduling margin on top of the specified detection bounds: the heartbeat reaches the
-# controller's Python thread some ms after the kernel timestamps it, and the loop thread itself
-# runs late under emulation. 3 loop periods of the hil configuration: a loop that misses the
-# bound by more has a real problem, not a slow VM.
-MARGIN_S = 3.0 / HIL_TIMING["loop__rate_hz"]
-
-
 def q_of(deg_mm: tuple[float, float, float, float]) -> list[float]:
     return [math.radians(deg_mm[0]), math.radians(deg_mm[1]), math.radians(deg_mm[2]), deg_mm[3]]
 
@@ -157,7 +151,7 @@ def test_enable_home_move_stop(drives: DriveProcesses, capture: Capture, tmp_pat
 
 
 def test_drive_process_killed_faults_within_bound(
-    drives: DriveProcesses, capture: Capture, tmp_path: Path
+    allowance: Allowance, drives: DriveProcesses, capture: Capture, tmp_path: Path
 ) -> None:
     with controller(tmp_path) as ctrl:
         enable_and_home(ctrl)
@@ -173,8 +167,8 @@ def test_drive_process_killed_faults_within_bound(
         cfg = ctrl.config
         bound_s = HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 + 1.0 / cfg.loop.rate_hz
         print(f"drive loss detected {detect_s * 1e3:.1f} ms after its last heartbeat "
-              f"(bound {bound_s * 1e3:.0f} ms + margin {MARGIN_S * 1e3:.0f} ms)")  # fmt: skip
-        assert detect_s <= bound_s + MARGIN_S
+              f"(bound {bound_s * 1e3:.0f} ms + {allowance})")  # fmt: skip
+        assert detect_s <= bound_s + allowance.s
         # never before 3 heartbeat periods (a slow drive is not a dead one)
         assert detect_s >= HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 - 0.005
         t_fault = faults[0].wall_time
@@ -190,7 +184,7 @@ def test_drive_process_killed_faults_within_bound(
 
 
 def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
-    drives: DriveProcesses, capture: Capture, tmp_path: Path
+    allowance: Allowance, drives: DriveProcesses, capture: Capture, tmp_path: Path
 ) -> None:
     port = free_port()
     cfg = hil_config(tmp_path, zenoh__listen=[f"tcp/127.0.0.1:{port}"])
@@ -247,8 +241,10 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
                 m for m in capture.select(0x080 + n, t_kill) if emcy_code(m) == EMCY_HEARTBEAT
             )
             react_s = emcy.timestamp - last_hb.timestamp
-            print(f"node {n}: EMCY 0x8130 {react_s * 1e3:.1f} ms after the last master heartbeat")
-            assert timeout_s - 0.005 <= react_s <= timeout_s + tick_s + MARGIN_S
+            bound_s = timeout_s + tick_s  # the consumer's timeout, checked every drive tick
+            print(f"node {n}: EMCY 0x8130 {react_s * 1e3:.1f} ms after the last master heartbeat "
+                  f"(bound {bound_s * 1e3:.0f} ms + {allowance})")  # fmt: skip
+            assert timeout_s - 0.005 <= react_s <= bound_s + allowance.s
         time.sleep(1.0)
         for n in NODES:  # standing still
             frames = capture.select(0x180 + n)
