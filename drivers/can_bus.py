@@ -37,12 +37,53 @@ class _ReceiveErrorListener(can.Listener):
 
 
 class SupervisedNetwork(canopen.Network):
-    """canopen network whose callback and receive-thread exceptions reach ``on_error``."""
+    """canopen network whose callback and receive-thread exceptions reach ``on_error``.
 
-    def __init__(self, on_error: ErrorHandler) -> None:
+    With ``accept_only_subscribed`` (the default) the bus's acceptance filter is kept equal to
+    the COB-IDs subscribed on this network (the configured nodes' SDO responses, EMCY,
+    heartbeats and TPDOs, as canopen and the drives subscribe them): on SocketCAN and on
+    interfaces with hardware filters, frames nobody here listens to (other devices, unrelated
+    traffic) are dropped by the kernel or the CAN controller and never wake the receive thread.
+    canopen would ignore them anyway, after the receive thread had parsed each one.
+    """
+
+    def __init__(self, on_error: ErrorHandler, accept_only_subscribed: bool = True) -> None:
+        self.accept_only_subscribed = accept_only_subscribed
+        self._filters_live = False  # (canopen's __init__ subscribes already)
         super().__init__()
         self._on_error = on_error
         self.listeners.append(_ReceiveErrorListener(on_error))  # type: ignore[arg-type]
+
+    def connect(self, *args: Any, **kwargs: Any) -> SupervisedNetwork:
+        self._filters_live = True
+        self._apply_filters()  # before the receive thread starts, where the bus is given
+        super().connect(*args, **kwargs)
+        self._apply_filters()
+        return self
+
+    def disconnect(self) -> None:
+        self._filters_live = False  # the bus is shut down: no filter to keep any more
+        super().disconnect()
+
+    def subscribe(self, can_id: int, callback: Any) -> None:
+        super().subscribe(can_id, callback)
+        self._apply_filters()
+
+    def unsubscribe(self, can_id: int, callback: Any = None) -> None:
+        super().unsubscribe(can_id, callback)
+        self._apply_filters()
+
+    def acceptance_filters(self) -> list[can.typechecking.CanFilter]:
+        """python-can ``can_filters`` for exactly the subscribed (11-bit) COB-IDs."""
+        return [
+            can.typechecking.CanFilter(can_id=cob, can_mask=0x7FF, extended=False)
+            for cob in sorted(self.subscribers)
+            if 0 <= cob <= 0x7FF
+        ]
+
+    def _apply_filters(self) -> None:
+        if self.accept_only_subscribed and self._filters_live and self.bus is not None:
+            self.bus.set_filters(self.acceptance_filters())
 
     def notify(self, can_id: int, data: bytearray, timestamp: float) -> None:
         try:
