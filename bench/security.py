@@ -54,26 +54,17 @@ from protocol.codec import decode  # noqa: E402
 from protocol.errors import TrusbotError  # noqa: E402
 from protocol.keys import ROBOT_COMMANDS, Keys  # noqa: E402
 from protocol.messages import (  # noqa: E402
-    EmptyRequest,
+    REQUEST_MODELS,
     Event,
-    HomeRequest,
-    MoveJointsRequest,
-    MovePoseRequest,
     RobotMode,
-    SetInterlockRequest,
-    TakeControlRequest,
 )
 from protocol.zenoh_config import LEASE_MS, ZenohSettings, open_session  # noqa: E402
 from simulators.robot_world import SimRobotWorld  # noqa: E402
 
 KEYS = Keys("sim")
-MODELS: dict[str, type[Any]] = {
-    "state": EmptyRequest, "enable": EmptyRequest, "disable": EmptyRequest,
-    "stop": EmptyRequest, "clear_fault": EmptyRequest, "home": HomeRequest,
-    "move_joints": MoveJointsRequest, "move_pose": MovePoseRequest,
-    "set_interlock": SetInterlockRequest, "take_control": TakeControlRequest,
-}
-FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted", "reason")
+MODELS = REQUEST_MODELS  # the robot service's request model of each command
+FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted", "reason",
+          "for_client")
 
 
 def _free_port() -> int:

@@ -367,6 +367,7 @@ class SimSceneRequest(Request):
 
 
 REQUEST_MODELS: dict[str, type[Request]] = {
+    "take_control": TakeControlRequest,
     "enable": EmptyRequest,
     "disable": EmptyRequest,
     "home": HomeRequest,

@@ -27,18 +27,14 @@ from protocol.codec import decode
 from protocol.errors import TrusbotError
 from protocol.keys import GUIDANCE_COMMANDS, ROBOT_COMMANDS, Keys
 from protocol.messages import (
+    REQUEST_MODELS,
     CommandReply,
     EmptyRequest,
     ErrorReply,
     FrameReply,
-    HomeRequest,
     JobRequest,
     JobsReply,
-    MoveJointsRequest,
-    MovePoseRequest,
     RobotMode,
-    SetInterlockRequest,
-    TakeControlRequest,
 )
 from tests.robot_rig import Rig, rpdo_frames, wait_for
 from tests.service_rig import ServiceRig, no_new_targets
@@ -46,20 +42,9 @@ from tests.stack_rig import StackRig
 
 KEYS = Keys("sim")
 ME = "ws1"  # the rig's client, which commands the robot: only validation stands in the way
-MODELS: dict[str, type[Any]] = {
-    "state": EmptyRequest,
-    "enable": EmptyRequest,
-    "disable": EmptyRequest,
-    "stop": EmptyRequest,
-    "clear_fault": EmptyRequest,
-    "home": HomeRequest,
-    "move_joints": MoveJointsRequest,
-    "move_pose": MovePoseRequest,
-    "set_interlock": SetInterlockRequest,
-    "take_control": TakeControlRequest,
-}
+MODELS = REQUEST_MODELS  # the robot service's request model of each command
 FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted", "reason",
-          "turbo")
+          "for_client", "turbo")
 # the guidance requests' fields (a payload built from them gets past the JSON layer)
 GUIDANCE_FIELDS = ("client", "kind", "start", "stop", "step", "spacing_mm", "target_R_mm",
                    "job_id", "action", "id", "n_poses", "scene", "volume", "mode", "sweep_deg")

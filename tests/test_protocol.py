@@ -6,8 +6,13 @@ import pytest
 
 from protocol.codec import MAX_PAYLOAD_BYTES, decode, encode, encoding_of
 from protocol.errors import ErrorCode, InvalidArgumentError, OutOfLimitsError, error_for
-from protocol.keys import Keys, caller_of, is_wildcard
-from protocol.messages import EmptyRequest, MoveJointsRequest, SetInterlockRequest
+from protocol.keys import ROBOT_COMMANDS, Keys, caller_of, is_wildcard
+from protocol.messages import (
+    REQUEST_MODELS,
+    EmptyRequest,
+    MoveJointsRequest,
+    SetInterlockRequest,
+)
 
 
 @pytest.mark.parametrize(
@@ -86,3 +91,7 @@ def test_error_for_maps_codes_to_classes() -> None:
     assert err.code is ErrorCode.OUT_OF_LIMITS
     assert err.details == {"joint": "rx"}
     assert str(err) == "out_of_limits: too far"
+
+
+def test_every_robot_command_has_its_request_model() -> None:
+    assert set(REQUEST_MODELS) == set(ROBOT_COMMANDS)
