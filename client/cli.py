@@ -752,6 +752,31 @@ def scan(
                       f"{res['probe_calibration_id']})")
 
 
+@app.command("fetch-scan")
+def fetch_scan(
+    name: Annotated[str, typer.Argument(help="The scan's name (its NRRD's stem).")],
+    out: Annotated[Path, typer.Option("--out", help="NRRD to write (never overwritten).")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Copy a stored scan from the guidance computer to this one, as NRRD for 3D Slicer (the
+    same grid in R and provenance as the guidance service's file)."""
+    from drivers.volume_io import volume_from_reply, write_volume
+    from protocol.messages import VolumeReply, VolumeRequest
+
+    try:
+        reply = _guidance_call(connect, system, "volume",
+                               VolumeRequest(client=CLI_ID, name=name), VolumeReply, 60.0)
+    except TrusbotError as exc:
+        _fail(exc)
+    try:
+        path = write_volume(out, volume_from_reply(reply))
+    except FileExistsError:
+        err_console.print(f"[red]error[/red] {out} exists: scans are never overwritten")
+        raise typer.Exit(1) from None
+    console.print(f"{name}: {reply.shape} voxels of {reply.spacing_mm[0]:g} mm -> {path}")
+
+
 @calibrate_app.command("needle")
 def calibrate_needle_cmd(
     sweep: Annotated[float, typer.Option(help="Rotary sweep ± (deg).")] = 15.0,

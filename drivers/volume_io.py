@@ -167,11 +167,12 @@ def volume_reply(vol: Volume, name: str, max_bytes: int) -> VolumeReply:
         origin_mm=[float(v) for v in vol.origin_mm],
         directions=[[float(v) for v in row] for row in np.asarray(vol.directions)],
         data_zlib_base64=packed,
+        metadata={str(k): str(v) for k, v in vol.metadata.items()},
     )
 
 
 def volume_from_reply(reply: VolumeReply) -> Volume:
-    """The :class:`Volume` of a ``volume`` reply (metadata and weights are not sent).
+    """The :class:`Volume` of a ``volume`` reply, with its metadata (weights are not sent).
     Raises ValueError when the data does not match the announced shape."""
     dtype = np.uint8 if reply.dtype == "uint8" else np.float32
     shape = tuple(reply.shape)
@@ -185,4 +186,5 @@ def volume_from_reply(reply: VolumeReply) -> Volume:
         np.asarray(reply.spacing_mm, dtype=np.float64),
         np.asarray(reply.origin_mm, dtype=np.float64),
         np.asarray(reply.directions, dtype=np.float64),
+        metadata=dict(reply.metadata),
     )

@@ -309,6 +309,8 @@ class VolumeReply(Message):
     origin_mm: Vec3
     directions: Annotated[list[Vec3], Field(min_length=3, max_length=3)]
     data_zlib_base64: str
+    metadata: dict[str, str] = Field(default_factory=dict)
+    """The scan's provenance (the NRRD's ``trusbot_`` fields: probe calibration id, ...)."""
 
 
 

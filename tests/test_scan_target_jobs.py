@@ -280,7 +280,8 @@ def test_volume_command_serves_a_stored_scan(rig: StackRig) -> None:
     data = rng.integers(0, 255, size=(40, 31, 23), dtype=np.uint8)
     c, s_ = math.cos(0.3), math.sin(0.3)
     dirs = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-    truth = Volume(data, np.array([0.5, 0.6, 0.7]), np.array([-10.0, 4.0, 30.0]), dirs)
+    truth = Volume(data, np.array([0.5, 0.6, 0.7]), np.array([-10.0, 4.0, 30.0]), dirs,
+                   metadata={"calibration_id": "cal-7"})
     T = np.eye(4)
     T[:3, 3] = [1.0, 2.0, 3.0]
     write_volume(Path(rig.config.guidance.storage_dir) / "scans" / "remote.nrrd", truth, T)
@@ -292,6 +293,21 @@ def test_volume_command_serves_a_stored_scan(rig: StackRig) -> None:
     assert np.allclose(got.spacing_mm, truth.spacing_mm) and np.allclose(got.origin_mm,
                                                                            truth.origin_mm)
     assert np.allclose(got.directions, dirs)
+    assert got.metadata["calibration_id"] == "cal-7" and got.metadata["frame"] == "R"
+    # and from the command line, as NRRD on the workstation's disk (never overwritten)
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    out = Path(rig.config.guidance.storage_dir).parent / "fetched.nrrd"
+    connect = [a for e in rig.config.guidance.zenoh.listen for a in ("--connect", e)]
+    res = CliRunner().invoke(app, ["fetch-scan", "remote", "--out", str(out), *connect])
+    assert res.exit_code == 0, res.output
+    back = read_volume(out)
+    assert np.array_equal(back.data, data) and np.allclose(back.origin_mm, truth.origin_mm)
+    assert np.allclose(back.directions, dirs) and back.metadata["calibration_id"] == "cal-7"
+    res = CliRunner().invoke(app, ["fetch-scan", "remote", "--out", str(out), *connect])
+    assert res.exit_code == 1 and "never overwritten" in res.output
     with pytest.raises(NotFoundError, match="no scan 'absent'"):
         call(rig.session, K.guidance_cmd("volume", ME), VolumeRequest(name="absent"),
              VolumeReply, 5.0)
