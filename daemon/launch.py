@@ -128,6 +128,7 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
             service = stack.enter_context(RobotService(config))
             if world is not None and service.session is not None:
                 world.publish_truth(service.session, service.keys)
+                stack.callback(world.stop_truth)  # before the service's session closes
         if guidance and robot:
             child = multiprocessing.get_context("spawn").Process(
                 target=_guidance_process, name="trusbot-guidance",

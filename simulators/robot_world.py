@@ -94,11 +94,15 @@ class SimRobotWorld:
         self._thread = threading.Thread(target=run, name="sim-truth", daemon=True)
         self._thread.start()
 
-    def close(self) -> None:
+    def stop_truth(self) -> None:
+        """Stop publishing truth; call it before the session it publishes on closes."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+
+    def close(self) -> None:
+        self.stop_truth()
         self._stack.close()
 
     def __exit__(self, *exc: object) -> None:

@@ -61,6 +61,7 @@ class Arm6Rig:
             self.robot_service = self.stack.enter_context(RobotService(self.config))
             assert self.robot_service.session is not None
             self.world.publish_truth(self.robot_service.session, self.robot_service.keys)
+            self.stack.callback(self.world.stop_truth)  # before the session closes
             svc = start_guidance(self.stack, self.config, sim=True, world=probe)
             assert isinstance(svc, GuidanceService)
             self.guidance = svc
