@@ -389,9 +389,6 @@ def joint_targets(
             {"field": "joints"},
         )
 
-    def to_si(i: int, value: float) -> float:
-        return math.radians(value) if st.joints[i].unit == "rad" else value
-
     if joints is not None:
         if len(joints) != len(names):
             raise InvalidArgumentError(
@@ -399,7 +396,7 @@ def joint_targets(
                 f"({' '.join(names)}): use --joint NAME=VALUE",
                 {"field": "joints", "joints": names},
             )
-        return [to_si(i, v) for i, v in enumerate(joints)]
+        return [j.from_user(v) for j, v in zip(st.joints, joints, strict=True)]
     q = [j.setpoint for j in st.joints]
     seen: set[str] = set()
     for item in named or []:
@@ -424,7 +421,7 @@ def joint_targets(
                 f"--joint {name}: {text!r} is not finite", {"field": "joint"}
             )
         i = names.index(name)
-        q[i] = to_si(i, value)
+        q[i] = st.joints[i].from_user(value)
     return q
 
 

@@ -23,7 +23,6 @@ millimetres on the wire.
 from __future__ import annotations
 
 import logging
-import math
 import time
 import tomllib
 from collections.abc import Callable, Mapping
@@ -93,10 +92,7 @@ class MoveStep(_Step):
 
     def q(self, robot: RobotState) -> list[float]:
         """The joint vector on the wire (rad / mm) for ``robot``'s joints."""
-        return [
-            math.radians(v) if j.unit == "rad" else float(v)
-            for v, j in zip(self.joints_deg_mm, robot.joints, strict=True)
-        ]
+        return [j.from_user(v) for v, j in zip(self.joints_deg_mm, robot.joints, strict=True)]
 
 
 class ScanStep(_NoClient, ScanRequest):

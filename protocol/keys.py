@@ -113,6 +113,11 @@ class Keys:
     def alive(self, service: str) -> str:
         return f"{self.root}/alive/{check_chunk(service, 'service')}"
 
+    @property
+    def alive_prefix(self) -> str:
+        """``alive/`` with a trailing slash: what precedes a client's or service's name."""
+        return f"{self.root}/alive/"
+
     def sim(self, *chunks: str) -> str:
         return "/".join([f"{self.root}/sim", *(check_chunk(c, "sim key") for c in chunks)])
 

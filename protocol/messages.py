@@ -9,6 +9,7 @@ before it reaches the robot, with the offending field named.
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
@@ -113,6 +114,11 @@ class JointState(Message):
     upper_limit: float
     homed: bool
     drive: DriveState
+
+    def from_user(self, value: float) -> float:
+        """A value as people type it (degrees for a rotary joint, mm for a linear one) in this
+        joint's unit on the wire (rad or mm)."""
+        return math.radians(value) if self.unit == "rad" else float(value)
 
 
 class FaultInfo(Message):

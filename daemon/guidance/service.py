@@ -124,8 +124,9 @@ class GuidanceService:
         self._stack.callback(token.undeclare)
         # The dead-man for jobs: a job runs only while its starter's alive/<client> token (if
         # it declared one) exists; the cancel (and its robot stop) runs on its own thread.
-        alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
-        alive_sub = watch_presence(session, alive_prefix, self.jobs.starter_gone, "job-dead-man")
+        alive_sub = watch_presence(
+            session, self.keys.alive_prefix, self.jobs.starter_gone, "job-dead-man"
+        )
         self._stack.callback(alive_sub.undeclare)
         log.info(
             "guidance service up: grabber %s, zenoh listen %s connect %s",
@@ -274,8 +275,7 @@ class GuidanceService:
             assert self.robot is not None and self.frames is not None
             self._trus_only(job)
             return GuidanceJobs(self.config, self.robot.acting_for(client), self.frames,
-                                self.kinematics,
-                                self.store, self.current_depth)
+                                self.kinematics, self.store, self.current_depth)
 
         def scan(r: ScanRequest) -> JobReply:
             gj = scan_jobs("scan", r.client)

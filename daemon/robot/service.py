@@ -100,8 +100,7 @@ class RobotService:
         self._stack.callback(token.undeclare)
         # The dead-man: clients that declare alive/<client id> keep their motions alive only
         # while some session holds that token (protocol/presence.py).
-        alive_prefix = self.keys.alive("x").rsplit("/", 1)[0] + "/"
-        alive_sub = watch_presence(session, alive_prefix, ctrl.client_gone)
+        alive_sub = watch_presence(session, self.keys.alive_prefix, ctrl.client_gone)
         self._stack.callback(alive_sub.undeclare)
         # Long-lived objects out of the collector's way: a full collection over them pauses
         # every thread, the control loop included (the usual gc.freeze of real-time Python).

@@ -195,7 +195,7 @@ def service_acl(service: Identity, peers: Iterable[Identity], ck: CommandKeys) -
     """
     acl = _Acl()
     k = ck.keys
-    alive_all = k.alive("x").replace("/x", "/*")
+    alive_all = k.alive_prefix + "*"
     for peer in peers:
         if peer.role in SERVICE_ROLES and service.role is Role.GUIDANCE:
             continue  # nobody but workstations connects to the guidance service
@@ -248,7 +248,7 @@ def _as_client(acl: _Acl, svc: Identity, me: Identity, ck: CommandKeys) -> None:
     """Rules toward service ``svc`` as seen by ``me``, which connects to it."""
     k = ck.keys
     r = _rights(svc.role, me, ck)
-    alive_all = k.alive("x").replace("/x", "/*")
+    alive_all = k.alive_prefix + "*"
     sid = acl.subject(svc, by_username=False)
     acl.allow(sid, "query", ["query"], "egress", r.queries)
     acl.allow(sid, "reply", ["reply"], "ingress", r.queries)
