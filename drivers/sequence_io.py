@@ -96,7 +96,8 @@ class Sequence:
     """A PLUS sequence in memory.
 
     images: (N, H, W) uint8 as stored. timestamps_s: (N,) float64, the frames' ``Timestamp``
-    (s). transforms: field name (``"ProbeToReferenceTransform"``) -> (N, 4, 4) float64; a frame
+    (s); NaN for a frame the header gives no field at all (a gap in the numbering).
+    transforms: field name (``"ProbeToReferenceTransform"``) -> (N, 4, 4) float64; a frame
     without the field has NaNs and status ``INVALID``. transform_statuses: field name -> N
     statuses (``OK`` / ``INVALID``). image_statuses: N ``ImageStatus`` values (``OK`` when
     absent, as in PLUS). spacing: ``ElementSpacing``. header: every non-frame field, in file
@@ -197,12 +198,16 @@ def _read_header(f: BinaryIO, path: str | os.PathLike[str]
         if m:
             index, fname = int(m.group(1)), m.group(2)
             fields = frames.setdefault(index, {})
-            if fname in fields:
-                raise SequenceFormatError(path, name, "appears twice")
+            if fname in fields and fields[fname] != value:
+                raise SequenceFormatError(path, name, f"appears twice ({fields[fname]!r}, "
+                                          f"then {value!r})")
             fields[fname] = value
             continue
-        if name in header:
-            raise SequenceFormatError(path, name, "appears twice")
+        # The same field twice with the same value is harmless: PLUS's own Prostate10 file
+        # has "Kinds = domain domain list" twice, and PLUS and Slicer read it.
+        if name in header and header[name] != value:
+            raise SequenceFormatError(path, name, f"appears twice ({header[name]!r}, then "
+                                      f"{value!r})")
         header[name] = value
         if name == "ElementDataFile":
             return header, frames
@@ -338,6 +343,12 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
     timestamps = np.empty(n, dtype=np.float64)
     for i, fields in enumerate(frame_fields):
         fname = f"{FRAME_PREFIX}{i:04d}_Timestamp"
+        if not fields:
+            # A frame with no field at all (a gap in the numbering, as in PLUS's Prostate10
+            # file, which jumps from Seq_Frame0001 to Seq_Frame0003): its pixels are there, its
+            # time is not known.
+            timestamps[i] = np.nan
+            continue
         if "Timestamp" not in fields:
             raise SequenceFormatError(p, fname, "missing")
         timestamps[i] = _parse_floats(p, fname, fields["Timestamp"], 1)[0]

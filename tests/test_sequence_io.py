@@ -387,3 +387,27 @@ def test_record_from_a_grabber(tmp_path: Path) -> None:
         assert seq.frame_fields[i]["FrameNumber"] == str(f.sequence)
         assert seq.frame_fields[i]["DepthMm"] == "60"
     assert oct(os.stat(path).st_mode)[-3:] == "644"
+
+
+def test_quirks_of_plus_own_files_are_read(tmp_path: Path) -> None:
+    """PLUS's Prostate10 video header repeats ``Kinds`` with the same value and numbers its
+    frames 0000, 0001, 0003, ...: PLUS and Slicer read it, so must we."""
+    ok = _valid_file(tmp_path)
+    kinds = _line(ok, "Kinds")
+    twice = _edit(ok, kinds, kinds + b"\n" + kinds)
+    seq = read_sequence(twice)
+    assert seq.header["Kinds"] == kinds.split(b" = ")[1].decode()
+    # A different value for a repeated field stays an error, naming both values.
+    clash = _edit(ok, kinds, kinds + b"\nKinds = domain domain domain")
+    with pytest.raises(SequenceFormatError, match="appears twice") as info:
+        read_sequence(clash)
+    assert info.value.field == "Kinds" and "domain domain domain" in str(info.value)
+    # A frame with no field at all: its pixels are read, its time is unknown (NaN).
+    data = ok.read_bytes()
+    lines = [ln for ln in data.split(b"\n") if not ln.startswith(b"Seq_Frame0002_")]
+    gap = tmp_path / "gap.mha"
+    gap.write_bytes(b"\n".join(lines))
+    seq2 = read_sequence(gap)
+    assert np.isnan(seq2.timestamps_s[2]) and np.all(np.isfinite(np.delete(seq2.timestamps_s, 2)))
+    np.testing.assert_array_equal(seq2.images, read_sequence(ok).images)
+    assert seq2.transform_statuses["ProbeToReferenceTransform"][2] == "INVALID"

@@ -7,10 +7,10 @@ the latest due one with the skipped frames counted as dropped, as from a live sc
 ``loop=True`` starts over after the last frame (one lap lasts the recording's span plus its
 median frame interval); otherwise ``grab`` raises GrabberEndOfStream after the last frame.
 
-Frames whose ``ImageStatus`` is not OK are left out. ``T_R_P`` comes from the transform field
-``pose_transform`` (default ``ProbeToReferenceTransform`` when the file has it) for frames
-where its status is OK; ``depth_mm`` from the custom frame field ``DepthMm`` when present;
-``device_time_s`` is the recorded timestamp.
+Frames whose ``ImageStatus`` is not OK, or that have no timestamp, are left out. ``T_R_P``
+comes from the transform field ``pose_transform`` (default ``ProbeToReferenceTransform`` when
+the file has it) for frames where its status is OK; ``depth_mm`` from the custom frame field
+``DepthMm`` when present; ``device_time_s`` is the recorded timestamp.
 """
 
 from __future__ import annotations
@@ -76,10 +76,11 @@ class SequenceGrabber(FrameGrabber):
                                        f"{os.fspath(self._path)!r}") from None
             except (SequenceFormatError, OSError) as exc:
                 raise GrabberInitError(f"{self.source}: cannot read sequence: {exc}") from exc
-        valid = np.array([i for i, s in enumerate(seq.image_statuses) if s == STATUS_OK],
-                         dtype=np.intp)
+        valid = np.array([i for i, s in enumerate(seq.image_statuses)
+                          if s == STATUS_OK and np.isfinite(seq.timestamps_s[i])], dtype=np.intp)
         if valid.size == 0:
-            raise GrabberInitError(f"{self.source}: no frame with ImageStatus OK")
+            raise GrabberInitError(f"{self.source}: no frame with ImageStatus OK and a "
+                                   "timestamp")
         ts = seq.timestamps_s[valid]
         back = np.flatnonzero(np.diff(ts) < 0)
         if self.realtime and back.size:
