@@ -21,6 +21,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from calib.echo_filters import (
+    DEFAULT_SPACING_MM_PER_PX,
+    check_spacing,
+    compact_tophat,
+    noise_floor,
+)
 from calib.lines import check_gray_image
 
 
@@ -104,3 +110,81 @@ def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast
     cv = float((wts * vv).sum() / s)
     area = int(np.count_nonzero(wts > 0))
     return BlobDetection((cu, cv), area, local_peak - bg, (u0, v0, u1, v1))
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One compact echo: centroid (px, sub-pixel, weighted by the filtered intensity),
+    intensity (sum of the filtered gray levels / 255, PLUS's "dot intensity"), area (px),
+    peak (filtered gray levels) and bbox (u0, v0, u1, v1) half-open."""
+
+    centroid_px: tuple[float, float]
+    intensity: float
+    area_px: int
+    peak: float
+    bbox: tuple[int, int, int, int]
+
+
+def find_blobs(image: NDArray[np.uint8], *, spacing_mm_per_px: float = DEFAULT_SPACING_MM_PER_PX,
+               roi: tuple[int, int, int, int] | None = None, bar_mm: float = 2.0,
+               disc_radius_mm: float = 0.5, threshold_fraction: float = 0.1,
+               min_snr: float = 6.0, min_level: float = 8.0, border_px: int = 4,
+               max_blobs: int = 64) -> list[Blob]:
+    """Every compact echo of a frame (wire or rod cross-sections), strongest first.
+
+    Model: a compact echo is a bright region smaller than ``bar_mm`` in every direction and
+    at least ``disc_radius_mm`` thick (:func:`calib.echo_filters.compact_tophat`); planes,
+    walls, the scanner's text and rulers are removed by that filter.  The filtered frame is
+    thresholded at the larger of ``threshold_fraction`` of its range (PLUS's
+    ThresholdImagePercent) and its own noise floor (``min_snr`` robust sigmas above the median
+    of its lit pixels, and at least ``min_level`` gray levels), and each 8-connected region is
+    one blob, its centroid weighted by the filtered gray levels.
+
+    spacing_mm_per_px: approximate pixel size (the probe profile's, or the scanner's ruler);
+    roi: (u0, v0, u1, v1) half-open box to search; border_px: blobs touching the box's border
+    by less than this are dropped (cut by the frame's edge); max_blobs: strongest kept.
+    """
+    img = check_gray_image(image)
+    s = check_spacing(spacing_mm_per_px)
+    if not 0.0 < threshold_fraction < 1.0:
+        raise ValueError(f"threshold_fraction must be in (0, 1), got {threshold_fraction!r}")
+    u0, v0 = 0, 0
+    if roi is not None:
+        u0, v0, u1, v1 = (int(x) for x in roi)
+        if not (0 <= u0 < u1 <= img.shape[1] and 0 <= v0 < v1 <= img.shape[0]):
+            raise ValueError(f"roi {roi!r} is not inside the image of shape {img.shape}")
+        img = np.ascontiguousarray(img[v0:v1, u0:u1])
+    work = compact_tophat(img, s, bar_mm=bar_mm, disc_radius_mm=disc_radius_mm)
+    lo, hi = cv2.minMaxLoc(work)[:2]
+    floor = noise_floor(work[::4, ::4], lit_only=False)
+    thr = max(lo + threshold_fraction * (hi - lo), floor.level + min_snr * floor.sigma,
+              float(min_level))
+    if hi < thr:
+        return []
+    mask = (work >= thr).astype(np.uint8)
+    n, labels = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    if n <= 1:
+        return []
+    nz = cv2.findNonZero(mask).reshape(-1, 2)
+    uu, vv = nz[:, 0].astype(np.int64), nz[:, 1].astype(np.int64)
+    lab = labels[vv, uu]
+    order = np.argsort(lab, kind="stable")
+    lab, uu, vv = lab[order], uu[order], vv[order]
+    w = work[vv, uu].astype(np.float64)
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    tot = np.add.reduceat(w, starts)
+    cu = np.add.reduceat(w * uu, starts) / tot
+    cv = np.add.reduceat(w * vv, starts) / tot
+    area = np.diff(np.r_[starts, lab.size])
+    pk = np.maximum.reduceat(w, starts)
+    umin, umax = np.minimum.reduceat(uu, starts), np.maximum.reduceat(uu, starts) + 1
+    vmin, vmax = np.minimum.reduceat(vv, starts), np.maximum.reduceat(vv, starts) + 1
+    h, wd = img.shape
+    keep = ((umin >= border_px) & (vmin >= border_px) & (umax <= wd - border_px)
+            & (vmax <= h - border_px))
+    sel = np.flatnonzero(keep)
+    sel = sel[np.argsort(-tot[sel], kind="stable")][:max_blobs]
+    return [Blob((float(cu[i]) + u0, float(cv[i]) + v0), float(tot[i]) / 255.0, int(area[i]),
+                 float(pk[i]), (int(umin[i]) + u0, int(vmin[i]) + v0, int(umax[i]) + u0,
+                                int(vmax[i]) + v0))
+            for i in sel]

@@ -390,6 +390,26 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
                     header=header, frame_fields=frame_fields, path=str(p))
 
 
+ORIENTATIONS = ("MF", "MN", "UF", "UN")
+"""PLUS's 2-D ultrasound image orientations: first letter, the columns run toward the probe's
+Marked (M) or Unmarked (U) side; second, the rows run away from the transducer (Far, F) or
+toward it (Near, N).  PLUS segments and calibrates in MF."""
+
+
+def reorient(images: NDArray[np.uint8], source: str, target: str = "MF") -> NDArray[np.uint8]:
+    """Frames (H, W) or (N, H, W) in orientation ``source`` as they would be in ``target``
+    (a view: flipping rows and/or columns copies nothing)."""
+    for name, o in (("source", source), ("target", target)):
+        if o not in ORIENTATIONS:
+            raise ValueError(f"{name} orientation {o!r} is not one of {ORIENTATIONS}")
+    out = images
+    if source[0] != target[0]:
+        out = out[..., :, ::-1]
+    if source[1] != target[1]:
+        out = out[..., ::-1, :]
+    return out
+
+
 # -- writing ----------------------------------------------------------------------------------
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calib.lines import LineDetection, detect_line
+from calib.lines import LineDetection, LineDetectorSettings, detect_line
 from simulators.ultrasound import (
     PlaneRig,
     ProbeModel,
@@ -74,7 +74,10 @@ def test_seeded_poses_gains_depths(sim: UltrasoundSimulator) -> None:
 
 
 def test_steep_line_uses_rows() -> None:
-    """A synthetic Gaussian ridge at 70° from +u (fit along rows): 0.05 px, 0.05°."""
+    """A synthetic Gaussian ridge at 70° from +u (fit along rows): 0.05 px, 0.05°.
+
+    By default lines steeper than 60° are not searched (a plane that steep sends no specular
+    echo back to the array); max_angle_deg opens the search to them."""
     h, w = 576, 720
     ang = np.deg2rad(70.0)
     d = np.array([np.cos(ang), np.sin(ang)])
@@ -84,7 +87,9 @@ def test_steep_line_uses_rows() -> None:
     dist = (uu - p[0]) * n[0] + (vv - p[1]) * n[1]
     rng = np.random.default_rng(1)
     img = 20 + 180 * np.exp(-0.5 * (dist / 2.0) ** 2) + rng.normal(0, 4, (h, w))
-    det = detect_line(np.clip(img, 0, 255).astype(np.uint8))
+    frame = np.clip(img, 0, 255).astype(np.uint8)
+    assert detect_line(frame) is None
+    det = detect_line(frame, settings=LineDetectorSettings(max_angle_deg=80.0))
     assert det is not None
     assert abs(det.distance_px(*p)) < 0.05
     assert np.degrees(np.arccos(abs(np.dot(det.direction_px, d)))) < 0.05
