@@ -4,7 +4,8 @@ Model (Vitrani's simplification): the centre of gravity G of the blob that the i
 makes in the image is the image of the point M where the rod's axis meets the image plane;
 s_mes = (u_G, v_G) px is the measurement fed to the hand-eye identification (eq. 3).
 
-Pipeline: Gaussian smoothing (speckle), background = median of the lit (non-black) pixels,
+Pipeline: Gaussian smoothing (speckle), background = median of the frame (of its lit pixels
+when less than half of it is black: then the black is outside a sector's field of view),
 binarisation at half-way between background and the brightest smoothed pixel, connected
 components; the component with the largest integrated brightness above the threshold is the
 instrument (scanner overlays are thin and rejected by size, speckle grains are faint).  Its
@@ -44,14 +45,17 @@ class BlobDetection:
 
 def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast: float = 40.0,
                 min_area_px: int = 12, max_area_px: int = 40000,
-                min_snr: float = 8.0, min_width_px: int = 8) -> BlobDetection | None:
+                min_snr: float = 8.0, min_width_px: int = 8,
+                max_aspect: float = 4.0) -> BlobDetection | None:
     """Find the instrument's cross-section and its intensity-weighted centroid.
 
     image: (H, W) uint8 frame.  sigma_px: Gaussian smoothing; min_contrast: least smoothed peak
     above the background (gray levels); min_snr: least peak height in units of the smoothed
     background's robust standard deviation; min_area_px / max_area_px: accepted blob areas;
     min_width_px: least width and height of its bounding box (rejects the scanner's thin ruler
-    ticks; the 3 mm rod is >= 14 px across at the coarsest 0.22 mm/px).
+    ticks; the 3 mm rod is >= 14 px across at the coarsest 0.22 mm/px); max_aspect: longest
+    over shortest side of the box (rejects the scanner's grey bar and text rows: the rod's
+    section is an ellipse of aspect 1/cos of its tilt, 1.3 at 40°, before the PSF rounds it).
     Returns None if no component passes (blank, saturated or noise-only frames).
     """
     img = check_gray_image(image)
@@ -59,7 +63,9 @@ def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast
         raise ValueError(f"sigma_px must be positive, got {sigma_px!r}")
     sm = cv2.GaussianBlur(img, (0, 0), sigma_px)
     hist = cv2.calcHist([sm], [0], None, [256], [0, 256]).ravel()
-    hist[0] = 0.0
+    if hist[0] < 0.5 * hist.sum():
+        # Black outside a sector's field of view is not background; black water is.
+        hist[0] = 0.0
     cum = np.cumsum(hist)
     if cum[-1] < 100:
         return None
@@ -80,7 +86,8 @@ def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast
         area = int(stats[i, cv2.CC_STAT_AREA])
         x, y, w, h = (int(stats[i, k]) for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
                                                  cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
-        if not min_area_px <= area <= max_area_px or min(w, h) < min_width_px:
+        if (not min_area_px <= area <= max_area_px or min(w, h) < min_width_px
+                or max(w, h) > max_aspect * min(w, h)):
             continue
         sub = excess[y:y + h, x:x + w] * (labels[y:y + h, x:x + w] == i)
         mass = float(sub.sum())

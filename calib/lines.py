@@ -237,6 +237,9 @@ class LineDetectorSettings:
 
 DEFAULT_SETTINGS = LineDetectorSettings()
 
+_DRAWN = (LineMiss.OVERLAY, LineMiss.TOO_THIN)
+"""Reasons that say a candidate is drawn, not an echo: it is set aside and the rest weighed."""
+
 
 def _tls(pts: NDArray[np.float64], w: NDArray[np.float64] | None = None
          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -430,15 +433,40 @@ def _same_line(a: _Cand, b: _Cand) -> bool:
         < 8.0 / _SCALE
 
 
+def _line_coeffs(c: _Cand) -> tuple[float, float] | None:
+    """(a, b) of v = a + b u for a candidate that is not vertical."""
+    du, dv = c.end[0] - c.start[0], c.end[1] - c.start[1]
+    if abs(du) < 1e-9:
+        return None
+    b = dv / du
+    return float(c.start[1] - b * c.start[0]), float(b)
+
+
+def _reverb_of(a: _Cand, b: _Cand) -> bool:
+    """Whether b looks like a reverberation copy of a: drawn at n (2, 3, ...) times a's depth
+    along each beam line, so tilted n times as much, the two meeting at the transducer's row
+    (above a, not far above the frame)."""
+    ca, cb = _line_coeffs(a), _line_coeffs(b)
+    if ca is None or cb is None or abs(ca[1]) < math.tan(math.radians(3.0)):
+        return False
+    n = cb[1] / ca[1]
+    if not 1.6 <= n <= 4.4 or abs(n - round(n)) > 0.3:
+        return False
+    v0 = (n * ca[0] - cb[0]) / (n - 1.0)
+    top_a = min(a.start[1], a.end[1])
+    return v0 < top_a and v0 > -0.5 * max(top_a, 1.0) - 8.0 and b.mid()[1] > a.mid()[1]
+
+
 def _choose(cands: list[_Cand], s: LineDetectorSettings
-            ) -> tuple[list[_Cand], LineMiss | None]:
-    """The candidates to fit, in order of preference, or why there is none."""
+            ) -> tuple[list[_Cand], LineMiss | None, list[_Cand]]:
+    """The candidates to fit, in order of preference, or why there is none; for two lines,
+    the strongest and its rival."""
     long_ = [c for c in cands if c.length >= s.min_length_px]
     for c in cands:
         if c.length < s.min_length_px:
             c.verdict = "too short"
     if not long_:
-        return [], (LineMiss.TOO_SHORT if cands else LineMiss.NO_CANDIDATE)
+        return [], (LineMiss.TOO_SHORT if cands else LineMiss.NO_CANDIDATE), []
     long_.sort(key=lambda c: -c.score)
     uniq: list[_Cand] = []
     for c in long_:
@@ -447,11 +475,21 @@ def _choose(cands: list[_Cand], s: LineDetectorSettings
             continue
         uniq.append(c)
     best = uniq[0]
+    # A shallower line whose n-fold copy the strongest is: the strongest is its reverberation.
     for c in uniq[1:]:
+        if c.score >= s.reverb_ratio * best.score and _reverb_of(c, best):
+            best.verdict = "reverberation of a shallower line"
+            best = c
+    for c in uniq:
+        if c is not best and not c.verdict and _reverb_of(best, c):
+            c.verdict = "reverberation"
+    for c in uniq[1:]:
+        if c is best or c.verdict:
+            continue
         if _angle_diff_deg(c, best) > 10.0 and c.score >= s.ambiguity_ratio * best.score:
             c.verdict = "as strong as the best"
             best.verdict = "ambiguous"
-            return [], LineMiss.TWO_LINES
+            return [best], LineMiss.TWO_LINES, [c]
     # A weaker near-parallel line nearer the transducer is the plane, the stronger one below
     # it its reverberation (or the tank floor under the rig): try the shallower ones first.
     shallower = []
@@ -466,7 +504,7 @@ def _choose(cands: list[_Cand], s: LineDetectorSettings
     for c in uniq:
         if not c.verdict:
             c.verdict = "weaker"
-    return [*shallower, best], None
+    return [*shallower, best], None, []
 
 
 # -- stage 3: sub-pixel fit -----------------------------------------------------------------------
@@ -623,7 +661,7 @@ def _fit(img: NDArray[np.uint8], cand: _Cand, s: LineDetectorSettings,
                         int(pts.shape[0]), rms, contrast, cand.support, thickness, sagitta,
                         extent, coverage, spread, single, steepness)
     if extent < s.min_length_px:
-        return None, LineMiss.TOO_SHORT, f"extent {extent:.0f} px < {s.min_length_px:g} px"
+        return None, LineMiss.TOO_SHORT, f"extent {extent:.0f} px < {s.min_length_px:.0f} px"
     if contrast < s.min_contrast:
         return None, LineMiss.TOO_FAINT, f"contrast {contrast:.0f} < {s.min_contrast:g}"
     if thickness < s.min_thickness_px:
@@ -671,29 +709,55 @@ def find_line(image: NDArray[np.uint8], *, roi: tuple[int, int, int, int] | None
         return LineSearch(None, LineMiss.NO_CANDIDATE,
                           f"no straight ridge: {n_crest} ridge crests {thr:.0f} gray levels "
                           "above the frame's noise (pyramid level 2)")
-    order, miss = _choose(cands, settings)
-    if not order:
+    fits: dict[int, tuple[LineDetection | None, LineMiss | None, str]] = {}
+
+    def fit(c: _Cand) -> tuple[LineDetection | None, LineMiss | None, str]:
+        if id(c) not in fits:
+            fits[id(c)] = _fit(img, c, settings, box)
+        return fits[id(c)]
+
+    def report() -> tuple[LineCandidate, ...]:
+        return tuple(_public(c) for c in cands)
+
+    active = list(cands)
+    for _ in range(4):
+        for c in active:
+            c.verdict = ""
+        order, miss, rivals = _choose(active, settings)
         if miss is LineMiss.TWO_LINES:
-            msg = "two candidates of comparable strength at different angles"
-        elif miss is LineMiss.TOO_SHORT:
-            longest = max(c.length for c in cands)
-            msg = f"longest straight ridge {longest:.0f} px < {settings.min_length_px:g} px"
-        else:
-            msg = "no candidate"
-        return LineSearch(None, miss or LineMiss.NO_CANDIDATE, msg,
-                          tuple(_public(c) for c in cands))
-    last = (LineMiss.SCATTERED, "")
-    for k, cand in enumerate(order):
-        det, why, msg = _fit(img, cand, settings, box)
-        if det is not None:
-            cand.verdict = "chosen"
-            for other in order[k + 1:]:
-                other.verdict = "below the line (reverberation?)"
-            return LineSearch(det, None, "ok", tuple(_public(c) for c in cands))
-        last = (why or LineMiss.SCATTERED, msg)
-        cand.verdict = last[0].value
-    # The strongest candidate is tried last: its reason says most about the frame.
-    return LineSearch(None, last[0], last[1], tuple(_public(c) for c in cands))
+            # Drawn strokes (text, graphics) cannot make a frame ambiguous: look at the two.
+            drawn = [c for c in (*order, *rivals) if fit(c)[1] in _DRAWN]
+            if drawn:
+                for c in drawn:
+                    c.verdict = (fit(c)[1] or LineMiss.OVERLAY).value
+                active = [c for c in active if c not in drawn]
+                continue
+            return LineSearch(None, LineMiss.TWO_LINES, "two candidates of comparable "
+                              "strength at different angles", report())
+        if not order:
+            if miss is LineMiss.TOO_SHORT:
+                longest = max(c.length for c in active)
+                msg = f"longest straight ridge {longest:.0f} px < {settings.min_length_px:.0f} px"
+            else:
+                msg = "no candidate beside drawn overlay" if len(active) < len(cands) else (
+                    "no candidate")
+            return LineSearch(None, miss or LineMiss.NO_CANDIDATE, msg, report())
+        last: tuple[LineMiss, str] = (LineMiss.SCATTERED, "")
+        for k, cand in enumerate(order):
+            det, why, msg = fit(cand)
+            if det is not None:
+                cand.verdict = "chosen"
+                for other in order[k + 1:]:
+                    other.verdict = "below the line (reverberation?)"
+                return LineSearch(det, None, "ok", report())
+            last = (why or LineMiss.SCATTERED, msg)
+            cand.verdict = last[0].value
+        drawn = [c for c in order if fit(c)[1] in _DRAWN]
+        if not drawn or len(drawn) == len(active):
+            # The strongest candidate is tried last: its reason says most about the frame.
+            return LineSearch(None, last[0], last[1], report())
+        active = [c for c in active if c not in drawn]
+    return LineSearch(None, LineMiss.OVERLAY, "only drawn overlay strokes", report())
 
 
 def detect_line(image: NDArray[np.uint8], *, roi: tuple[int, int, int, int] | None = None,

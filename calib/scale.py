@@ -85,22 +85,67 @@ def _tick_centres(profile: NDArray[np.float64], min_contrast: float) -> NDArray[
 
 
 def _fit_ruler(centres: NDArray[np.float64], tick_spacing_mm: float) -> RulerFit | None:
+    """Straight-line fit of tick centre against tick index.  The tick pitch is the median gap;
+    the ticks are the largest set of centres on one lattice of that pitch (within a quarter
+    pitch), so a tick hidden by a marker is skipped and a mark between ticks (a focus marker,
+    a text row crossing the band) is left out."""
     if centres.size < 3:
         return None
-    d = np.diff(centres)
-    step = float(np.median(d))
+    step = float(np.median(np.diff(centres)))
     if step <= 1.0:
         return None
-    k = np.rint((centres - centres[0]) / step)
-    if np.any(np.diff(k) < 1):
+    best: NDArray[np.bool_] | None = None
+    for ref in centres:
+        frac = (centres - ref) / step
+        on = np.abs(frac - np.rint(frac)) < 0.25
+        if best is None or int(on.sum()) > int(best.sum()):
+            best = on
+    if best is None or int(best.sum()) < 3:
         return None
+    keep = best
+    for _ in range(2):  # refit, then keep the ticks within a tenth of the pitch of the fit
+        c = centres[keep]
+        k = np.rint((c - c[0]) / step)
+        if np.any(np.diff(k) < 1) or c.size < 3:
+            return None
+        A = np.column_stack([np.ones_like(k), k])
+        (p0, slope), *_ = np.linalg.lstsq(A, c, rcond=None)
+        step = float(slope)
+        kk = np.rint((centres - p0) / step)
+        keep = np.abs(centres - (p0 + step * kk)) < 0.1 * step
+    c = centres[keep]
+    if c.size < 3:
+        return None
+    k = np.rint((c - p0) / step)
     A = np.column_stack([np.ones_like(k), k])
-    (p0, slope), *_ = np.linalg.lstsq(A, centres, rcond=None)
-    res = centres - (p0 + slope * k)
+    (p0, slope), *_ = np.linalg.lstsq(A, c, rcond=None)
+    res = c - (p0 + slope * k)
     rms = float(np.sqrt(np.mean(res**2)))
     if rms > 0.1 * slope:
         return None
-    return RulerFit(tick_spacing_mm / float(slope), float(slope), float(p0), int(centres.size), rms)
+    return RulerFit(tick_spacing_mm / float(slope), float(slope), float(p0), int(c.size), rms)
+
+
+def read_ruler(image: NDArray[np.uint8], band: tuple[int, int], axis: str,
+               tick_spacing_mm: float, *, min_contrast: float = 12.0) -> RulerFit | None:
+    """One ruler of the scanner's overlay: ``axis`` "v" for a depth ruler (ticks stacked along
+    v in the columns ``band``), "u" for a lateral one (ticks along u in the rows ``band``);
+    mm per px from every tick (paper II-C), or None when fewer than 3 evenly spaced ticks."""
+    img = check_gray_image(image)
+    a, b = band
+    if axis == "v":
+        if not 0 <= a < b <= img.shape[1]:
+            raise ValueError(f"band {band} outside the image's columns (0, {img.shape[1]})")
+        profile = img[:, a:b].astype(np.float64).max(axis=1)
+    elif axis == "u":
+        if not 0 <= a < b <= img.shape[0]:
+            raise ValueError(f"band {band} outside the image's rows (0, {img.shape[0]})")
+        profile = img[a:b, :].astype(np.float64).max(axis=0)
+    else:
+        raise ValueError(f"axis must be 'u' or 'v', got {axis!r}")
+    if not np.isfinite(tick_spacing_mm) or tick_spacing_mm <= 0:
+        raise ValueError(f"tick_spacing_mm must be positive, got {tick_spacing_mm!r}")
+    return _fit_ruler(_tick_centres(profile, min_contrast), tick_spacing_mm)
 
 
 def detect_scale(image: NDArray[np.uint8], layout: ScaleBarLayout = DEFAULT_LAYOUT, *,

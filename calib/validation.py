@@ -268,7 +268,8 @@ class Blob:
 def segment_blobs(vol: Volume, n_expected: int | None = None, sigma_mm: float = 1.5,
                   k_sigma: float = 2.0, min_volume_mm3: float = 100.0,
                   max_volume_mm3: float = 5000.0, polarity: int = 0,
-                  refine: bool = True, min_contrast: float = 5.0) -> list[Blob]:
+                  refine: bool = True, min_contrast: float = 5.0,
+                  outside_fraction: float = 0.3) -> list[Blob]:
     """Inclusions as blobs brighter or darker than the background.
 
     Detection: the volume is smoothed (Gaussian ``sigma_mm`` over covered voxels only, so
@@ -282,6 +283,10 @@ def segment_blobs(vol: Volume, n_expected: int | None = None, sigma_mm: float = 
     (95th percentile of its |smoothed − background|) and the connected region around it kept:
     a half-maximum contour is symmetric about the centre of a blurred sphere whatever its
     contrast, so the centroid does not depend on a global threshold.
+    Outside the phantom: voxels darker than ``outside_fraction`` of the background level are
+    the anechoic water (or air, or a shadow) around the phantom, far darker than any inclusion
+    (a hypoechoic inclusion of -12 dB is at about 60 % of the background on a 50 dB display);
+    a candidate touching them is not an inclusion but the phantom's edge.
     Sorted by ``|contrast|·volume`` (strongest first), at most ``n_expected``.
     """
     sm, cov = _smooth_normalised(vol, sigma_mm)
@@ -289,7 +294,7 @@ def segment_blobs(vol: Volume, n_expected: int | None = None, sigma_mm: float = 
     bg = float(np.median(vals))
     noise = 1.4826 * float(np.median(np.abs(vals - bg)))
     voxel_mm3 = float(np.prod(vol.spacing_mm))
-    edge = ~cov
+    edge = ~cov | (cov & (sm < outside_fraction * bg))
     edge[0, :, :] = edge[-1, :, :] = edge[:, 0, :] = edge[:, -1, :] = True
     edge[:, :, 0] = edge[:, :, -1] = True
     edge = ndimage.binary_dilation(edge)

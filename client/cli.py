@@ -19,6 +19,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from client.detect_cli import detect_command
 from client.handeye_cli import calib_handeye_command, handeye_app
 from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
 from protocol.client import RobotClient
@@ -45,6 +46,7 @@ app.add_typer(calib_app, name="calib")
 app.add_typer(calibration_app, name="calibration")
 app.add_typer(handeye_app, name="handeye")
 calib_app.command("handeye")(calib_handeye_command)
+app.command("detect")(detect_command)
 
 
 def _mount_security() -> None:
@@ -197,10 +199,13 @@ def _run_guarded(fn: Any) -> int:
 @app.command()
 def frame(
     save: Annotated[Path, typer.Option("--save", help="PNG file to write.")],
+    detect: Annotated[str | None, typer.Option(
+        "--detect", help="Run detectors (line,blobs) and draw what they found.")] = None,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    """Save what the probe sees now (the guidance service's latest frame) as PNG."""
+    """Save what the probe sees now (the guidance service's latest frame) as PNG; with
+    --detect, drawn with what the detectors found there, and why not."""
     import base64
     import os
     import tempfile
@@ -223,6 +228,8 @@ def frame(
         _fail(exc)
         return
     data = base64.b64decode(reply.png_base64)
+    if detect is not None:
+        data = _detect_on_png(data, detect)
     fd, tmp = tempfile.mkstemp(dir=save.parent if str(save.parent) else ".", suffix=".png.tmp")
     with os.fdopen(fd, "wb") as f:
         f.write(data)
@@ -241,6 +248,37 @@ def frame(
         f"saved {save}: frame {i.seq} {i.width}x{i.height}, depth {i.depth_mm} mm, "
         f"{pose}, {i.dropped} dropped"
     )
+
+
+def _detect_on_png(data: bytes, what: str) -> bytes:
+    """The frame PNG with the detectors' results drawn, their verdicts printed."""
+    import cv2
+    import numpy as np
+
+    from calib.blobs import find_blobs
+    from calib.lines import find_line
+    from client.annotate import annotate, line_verdict
+
+    wanted = {w.strip() for w in what.split(",") if w.strip()}
+    if not wanted or not wanted <= {"line", "blobs"}:
+        err_console.print(f"error: --detect {what!r}: choose among line, blobs "
+                          "(fiducials: trusbot detect FILE --phantom PLUS.xml)")
+        raise typer.Exit(2)
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if decoded is None:
+        err_console.print("error: the guidance service's frame is not a readable PNG")
+        raise typer.Exit(2)
+    img = np.asarray(decoded, dtype=np.uint8)
+    line = find_line(img) if "line" in wanted else None
+    blobs = find_blobs(img) if "blobs" in wanted else []
+    if line is not None:
+        console.print(line_verdict(line).text)
+    if "blobs" in wanted:
+        console.print(f"{len(blobs)} compact echoes")
+    ok, buf = cv2.imencode(".png", annotate(img, line=line, blobs=blobs))
+    if not ok:
+        raise typer.Exit(2)
+    return bytes(buf.tobytes())
 
 
 # ------------------------------------------------------------------------- robot client

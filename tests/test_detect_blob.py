@@ -15,9 +15,11 @@ def test_rod_centroid_many_poses() -> None:
     """Rod at 0-40° from the plane normal (elliptical cross-sections), depths 40-100 mm,
     gains -6..+12 dB.
 
-    Tolerances: 1.5 px per frame, 0.6 px RMS.  The blob is 15-40 px across; speckle inside it
-    and at its rim moves G by a few tenths of a px (measured ~0.35 px RMS, 1.0 px max).
-    Vitrani report model residuals of ~1-2 px, so this error is below what the method needs."""
+    Tolerances, in mm because the speckle that moves G has a size in mm (1.4 x 1.0 mm grain,
+    the PSF fitted to real TRUS recordings): 0.25 mm per frame, 0.12 mm RMS.  The blob is
+    3-4 mm across; speckle inside it and at its rim moves G by a fraction of a grain (measured
+    0.07 mm RMS, 0.21 mm max; 0.7 px RMS).  Vitrani report model residuals of ~1-2 px, so this
+    error is below what the method needs."""
     rng = np.random.default_rng(7)
     errs = []
     for i in range(32):
@@ -33,11 +35,12 @@ def test_rod_centroid_many_poses() -> None:
         assert tr.blob is not None
         det = detect_blob(img)
         assert det is not None, i
-        e = float(np.hypot(det.centroid_px[0] - tr.blob.centre_px[0],
-                           det.centroid_px[1] - tr.blob.centre_px[1]))
-        assert e < 1.5, (i, e)
+        sx, sy = PROBE.scales(depth)
+        e = float(np.hypot((det.centroid_px[0] - tr.blob.centre_px[0]) * sx,
+                           (det.centroid_px[1] - tr.blob.centre_px[1]) * sy))
+        assert e < 0.25, (i, e)
         errs.append(e)
-    assert np.sqrt(np.mean(np.square(errs))) < 0.6
+    assert np.sqrt(np.mean(np.square(errs))) < 0.12
 
 
 def test_none_without_blob() -> None:

@@ -20,6 +20,8 @@ from numpy.typing import NDArray
 
 from calib.fiducials import FiducialDetection, MultiNPhantom, find_fiducials
 from calib.lines import LineDetectorSettings, LineMiss, find_line
+from calib.scale import read_ruler
+from calib.sound_speed import SCANNER_SPEED_OF_SOUND_M_S, depth_scale, water_speed_of_sound
 from drivers.plus_config import (
     PlusConfigError,
     read_phantom_definition,
@@ -236,3 +238,47 @@ def test_bone_surface_where_it_is_straight() -> None:
         whole = find_line(img)
         assert whole.line is None or _median_along(img, *whole.line.endpoints_px()) >= 150, k
     assert found >= len(frames) // 2
+
+
+def test_depth_ruler_against_plus_spacing_is_the_speed_of_sound_in_water() -> None:
+    """The scanner's depth dots (every 5 mm at 1540 m/s) against PLUS's spacing calibration
+    from the phantom's known wire geometry (0.26384 mm/px along v): the ratio is the water's
+    speed of sound over the scanner's (calib.sound_speed eq. 1).  It must be water's at a
+    room or tank temperature (15-35 °C), and taking the ruler at its word is 2 % or more off."""
+    seq, _ = _frames("USTC_FrameGrabber_ProbeRotationData.igs.mha")
+    fits = [read_ruler(img, (48, 58), "v", 5.0) for img in seq.images]  # as stored (MN)
+    assert all(f is not None and f.n_ticks >= 12 for f in fits)
+    sy_ruler = float(np.median([f.mm_per_px for f in fits if f is not None]))
+    sy_plus = 0.263840
+    c = SCANNER_SPEED_OF_SOUND_M_S * sy_plus / sy_ruler
+    assert water_speed_of_sound(15.0) <= c <= water_speed_of_sound(35.0), c
+    assert sy_ruler / sy_plus - 1.0 >= 0.02
+    # Corrected for water at the implied temperature, the ruler agrees with PLUS to 0.1 %.
+    assert sy_ruler * depth_scale(c) == pytest.approx(sy_plus, rel=1e-3)
+
+
+def test_detect_command_draws_and_explains(tmp_path: Path) -> None:
+    """``trusbot detect`` on a real recording: the fiducials found, the line's absence
+    explained, an annotated PNG written; bad arguments are exit 2 naming the option."""
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    seq = str(DATA / "USTC_FrameGrabber_ProbeRotationData.igs.mha")
+    out = tmp_path / "det.png"
+    res = CliRunner().invoke(app, ["detect", seq, "--what", "line,fiducials", "--phantom",
+                                   str(CONFIG), "--out", str(out)])
+    assert res.exit_code == 1, res.output  # no line in an N-wire frame
+    assert "6 fiducials" in res.output and "no line:" in res.output
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape == (480, 640, 3)
+    res = CliRunner().invoke(app, ["detect", seq, "--what", "fiducials", "--phantom",
+                                   str(CONFIG), "--all"])
+    assert res.exit_code == 0, res.output
+    assert "fiducials: 50 frames: found" in res.output
+    res = CliRunner().invoke(app, ["detect", seq, "--what", "dots"])
+    assert res.exit_code == 2 and "--what" in res.output
+    res = CliRunner().invoke(app, ["detect", seq, "--what", "fiducials"])
+    assert res.exit_code == 2 and "--phantom" in res.output
+    res = CliRunner().invoke(app, ["detect", seq, "--frame", "99"])
+    assert res.exit_code == 2 and "50 frames" in res.output

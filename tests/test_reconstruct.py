@@ -63,10 +63,13 @@ def test_gelatin_rotary_scan_inclusion_centres_in_R() -> None:
     """Rotary scan −60..60° (2° steps) with the TRUE calibration: the six inclusions are
     segmented and their centroids compared with the truth mapped to R (T_R_W = T_W_R⁻¹).
 
-    Tolerance 1 mm = one voxel: the centroid averages hundreds of voxels, so quantisation is
-    far below it; the elevation blur (beam FWHM 2.5-3 mm) is symmetric and does not shift a
-    centroid; what remains is the speckle-driven irregularity of the segmented shapes, seen at
-    0.15-0.5 mm here.
+    Tolerance: median 0.5 mm, worst 2 mm.  The centroid averages hundreds of voxels, so
+    quantisation (1 mm voxels) is far below it; the elevation blur (beam FWHM 2.5-3 mm) is
+    symmetric and does not shift a centroid; what remains is the speckle-driven irregularity
+    of the segmented shapes.  Since the simulator's PSF was fitted to real TRUS recordings its
+    speckle grain is 1.4 x 1.0 mm (it was 0.9 x 0.4 mm): seen at 0.2-0.7 mm here, and 1.7 mm
+    for the small (4.5 mm), faint (-6 dB) inclusion deepest in the scan, whose half-maximum
+    contour a handful of grains decide.
     """
     kin = TrusKinematics()
     world = SimProbeWorld(kin, scene="gelatin", seed=3)
@@ -83,7 +86,8 @@ def test_gelatin_rotary_scan_inclusion_centres_in_R() -> None:
     assert len(blobs) == 6
     idx, dist = match_points([b.centre_R_mm for b in blobs], truth)
     assert sorted(idx.tolist()) == list(range(6))
-    assert float(dist.max()) < SPACING_MM, dist
+    assert float(np.median(dist)) < 0.5 * SPACING_MM, dist
+    assert float(dist.max()) < 2.0 * SPACING_MM, dist
     # polarity matches the inclusion's echogenicity relative to the gelatin (0.05)
     for b, i in zip(blobs, idx, strict=True):
         assert b.polarity == (1 if spheres[i].scatter_amp > 0.05 else -1)

@@ -95,8 +95,10 @@ def test_outside_field_of_view_is_black_but_rulers(plane_sim: UltrasoundSimulato
         x = (np.arange(720) - tr.isocenter_px[0]) * sx
         y = (np.arange(576) - tr.isocenter_px[1]) * sy
         outside = (np.abs(x)[None, :] > 27.5 + sx) | (y[:, None] > d + sy) | (y[:, None] < -sy)
-        outside[:, 690:] = False  # depth ruler
+        outside[:, 670:] = False  # depth ruler and focus marker
         outside[:30, :] = False  # lateral ruler
+        outside[-22:, :] = False  # the scanner's title row
+        outside[:, :12] = False  # its grey bar
         assert img[outside].max() == 0
 
 
@@ -104,8 +106,10 @@ def test_depth_scales_about_isocenter_eq3_eq4(plane_sim: UltrasoundSimulator) ->
     """Kim eq. 3-4 run on detected lines recovers the simulator's isocenter O.
 
     Lines of one pose at two depth settings are parallel, and their px distances from O scale
-    as 1/s.  Tolerance 0.5 px: detected lines are good to ~0.05 px (see test_detect_line), and
-    with three well-spread orientations eq. 4 amplifies that by at most a few times."""
+    as 1/s.  Tolerance 1 px: detected lines are good to ~0.1-0.2 px on the 1-3 mm thick,
+    speckle-modulated echoes the simulator draws since it was fitted to real recordings
+    (measured 0.04-0.23 px on these poses; see test_detect_line), and with three well-spread
+    orientations eq. 4 amplifies that by at most a few times (1 px at 40 mm depth is 0.08 mm)."""
     plane = _plane(plane_sim)
     rows, rhs = [], []
     for az, inc in ((0.0, 0.3), (np.pi, 0.3), (0.0, 0.0), (np.pi / 2, 0.25)):
@@ -123,12 +127,16 @@ def test_depth_scales_about_isocenter_eq3_eq4(plane_sim: UltrasoundSimulator) ->
         rows.append((s1 - s2) * n)
         rhs.append((s1 * np.array(d1.point_px) - s2 * np.array(d2.point_px)) @ n)
     iso, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
-    assert np.allclose(iso, PROBE.isocenter_px, atol=0.5)
+    assert np.allclose(iso, PROBE.isocenter_px, atol=1.0)
 
 
 def test_plane_echo_dims_and_widens_with_incidence(plane_sim: UltrasoundSimulator) -> None:
     """Kim III-A: the imaged line gets wider and dimmer as the incidence angle grows; by the
-    paper's 20° limit the specular reflection is mostly gone (amplitude < 10 % of normal)."""
+    paper's 20° limit the specular reflection is mostly gone (amplitude < 10 % of normal).
+
+    The width grows as the beam's elevation thickness is seen across the tilted sheet: the
+    echo's sigma along the beam is sqrt((cos θ σ_axial)² + (sin θ σ_elevation)² + t²/12); the
+    measured ratio of 20° to 0° must follow the beam model's within 10 %."""
     plane = _plane(plane_sim)
     assert plane.amplitude(np.deg2rad(20.0)) < 0.1 * plane.amplitude(0.0)
     peaks, widths = [], []
@@ -147,7 +155,17 @@ def test_plane_echo_dims_and_widens_with_incidence(plane_sim: UltrasoundSimulato
         widths.append(1.0 / np.sqrt(-a))
         assert abs(tr.line.incidence_rad - np.deg2rad(inc_deg)) < 1e-9
     assert peaks[0] > peaks[1] > peaks[2]
-    assert widths[2] > 1.3 * widths[0]
+    b = plane_sim.scene.beam
+    y = 30.0  # the sheet's depth in these frames
+
+    def sigma(th: float) -> float:
+        return float(np.sqrt((np.cos(th) * b.sigma_axial_mm) ** 2
+                             + (np.sin(th) * float(b.sigma_elevation_mm(y))) ** 2
+                             + plane.thickness_mm ** 2 / 12.0))
+
+    expected = sigma(np.deg2rad(20.0)) / sigma(0.0)
+    assert expected > 1.1
+    assert widths[2] / widths[0] == pytest.approx(expected, rel=0.1)
 
 
 def test_beam_thickness_string_out_of_plane() -> None:
@@ -181,7 +199,10 @@ def test_rod_cross_section_ellipse_when_oblique() -> None:
         assert b is not None
         assert b.semi_axes_mm[0] == pytest.approx(1.5 / np.cos(tilt))
         areas.append(int(np.count_nonzero(img > 150)))
-    assert areas[1] > 1.3 * areas[0]
+    # Geometrically the section grows by 1/cos 50° = 1.56 along its major axis; the displayed
+    # echo adds the PSF (sigma 0.7 x 0.5 mm, fitted to real probes) and the beam's thickness
+    # to both axes, so the bright area grows less: (2.33 + 1) / (1.5 + 1) = 1.33 at most.
+    assert 1.1 * areas[0] < areas[1] < 1.56 * areas[0]
 
 
 def test_other_phantoms_render_with_truth() -> None:
@@ -211,3 +232,29 @@ def test_no_plane_in_view_truth(plane_sim: UltrasoundSimulator) -> None:
     T_W_I = image_pose_for_plane(_plane(plane_sim), 150.0, 0.0)  # plane beyond 100 mm
     _, tr = plane_sim.render(T_W_I @ np.linalg.inv(PROBE.T_P_I), depth_mm=100.0)
     assert tr.line is None
+
+
+def test_speed_of_sound_stretches_depth() -> None:
+    """In water at 20 °C (1482 m/s) the scanner, converting time at 1540 m/s, draws a plane at
+    true depth y at y · 1540 / 1482: 3.9 % deeper.  The truth says where it is drawn, the rulers
+    keep the scanner's scale, and the detected line agrees with the truth."""
+    from calib.sound_speed import water_speed_of_sound
+
+    c = water_speed_of_sound(20.0)
+    depths = {}
+    for speed in (1540.0, c):
+        scene = plane_tank_scene()
+        scene.speed_of_sound_m_s = speed
+        sim = UltrasoundSimulator(scene, PROBE, seed=4)
+        T = probe_pose_for_plane(PROBE, _plane(sim), 30.0, 0.0, 0.0)
+        img, tr = sim.render(T, depth_mm=60.0)
+        det = detect_line(img)
+        assert det is not None and tr.line is not None
+        assert abs(det.distance_px(*tr.line.point_px)) < 0.5
+        depths[speed] = (tr.line.point_px[1] - PROBE.isocenter_px[1]) * tr.sy_mm_per_px
+        assert tr.depth_scale == pytest.approx(speed / 1540.0)
+        assert tr.sy_true_mm_per_px == pytest.approx(tr.sy_mm_per_px * speed / 1540.0)
+    assert depths[1540.0] == pytest.approx(30.0, abs=0.05)
+    assert depths[c] / depths[1540.0] == pytest.approx(1540.0 / c, rel=1e-4)
+    with pytest.raises(ValueError, match="speed_of_sound_m_s"):
+        plane_tank_scene().__class__(speed_of_sound_m_s=340.0)

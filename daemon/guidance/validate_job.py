@@ -139,7 +139,8 @@ class ValidationSettings:
     string_sigma_mm: smoothing before the strings are thresholded (one voxel: unsmoothed, a
     0.36 mm string in 1 mm voxels breaks into pieces that pass for separate strings).
     blob_k_sigma: detection threshold of the inclusions in noise σ of the smoothed volume
-    (1.5: the faintest simulated inclusion, 0.025 in 0.05 gelatin, is marginal at 2).
+    (2: with the simulator's speckle fitted to real TRUS recordings, 1.5 lets speckle
+    clusters of a few grains pass for inclusions; the test asks for 5 of the 6).
     speed_scale: of every move; reversed_speed_scale: of the moves between Table I's
     orientations (up to 40° per joint: slower keeps a loaded machine's scheduling stalls from
     growing into following-error faults).
@@ -155,7 +156,7 @@ class ValidationSettings:
     string_sigma_mm: float = 1.0
     speed_scale: float = 1.0
     reversed_speed_scale: float = 0.5
-    blob_k_sigma: float = 1.5
+    blob_k_sigma: float = 2.0
 
 
 class _Sub(JobContext):

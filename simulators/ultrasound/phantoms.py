@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from calib.sound_speed import check_speed_of_sound, depth_scale
 from simulators.ultrasound.probe import DepthSetting, ProbeModel, check_pose, make_pose
 
 
@@ -36,10 +37,17 @@ class BeamModel:
     elevation_fwhm_mm(y) = focus_fwhm_mm + fwhm_growth_per_mm * |y - focus_depth_mm|: beam
     (slice) thickness t; a structure within about ±t/2 of the plane appears, blurred.
     reflector_speckle: fraction of a coherent reflector's echo modulated by speckle.
+
+    The PSF is fitted to PLUS Toolkit's real TRUS recordings (simulators/ultrasound/realism.py,
+    tests/test_sim_realism.py): a wire in water shows 1.9 x 1.6 mm (lateral x axial, above half
+    height, saturated) on the N-wire recordings and the prostate phantom's speckle grain is
+    1.6-2.2 mm x 1.1-2.8 mm; sigmas of 0.7 and 0.5 mm give 2.2 x 1.4 mm wires and a
+    1.4 x 1.0 mm grain.  (The first simulator had 0.45 and 0.2 mm: a PSF twice as sharp as
+    any of these probes, and plane echoes thinner than a real scanner shows.)
     """
 
-    sigma_lateral_mm: float = 0.45
-    sigma_axial_mm: float = 0.20
+    sigma_lateral_mm: float = 0.7
+    sigma_axial_mm: float = 0.5
     focus_fwhm_mm: float = 2.5
     focus_depth_mm: float = 30.0
     fwhm_growth_per_mm: float = 0.05
@@ -54,7 +62,11 @@ class BeamModel:
 
 @dataclass
 class RenderContext:
-    """Per-frame state shared by the phantoms (arrays are H x W float32)."""
+    """Per-frame state shared by the phantoms (arrays are H x W float32).
+
+    x_mm, y_mm: true position of each column and row in I (mm): the row's displayed depth
+    times depth_scale (c_medium / c_scanner); to_px maps a true position to where it is drawn.
+    """
 
     probe: ProbeModel
     setting: DepthSetting
@@ -64,13 +76,17 @@ class RenderContext:
     y_mm: NDArray[np.float64]
     scatter: NDArray[np.float32]
     structure: NDArray[np.float32]
+    depth_scale: float = 1.0
 
     @property
     def T_I_W(self) -> NDArray[np.float64]:
         return np.asarray(np.linalg.inv(self.T_W_I), dtype=np.float64)
 
     def to_px(self, p_I: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self.probe.image_mm_to_px(p_I, self.setting.depth_mm)
+        """Where a point at true position p_I (mm) is drawn: its depth over depth_scale."""
+        p = np.array(p_I, dtype=np.float64)
+        p[..., 1] /= self.depth_scale
+        return self.probe.image_mm_to_px(p, self.setting.depth_mm)
 
     def in_view(self, uv: NDArray[np.float64]) -> bool:
         h, w = self.scatter.shape
@@ -171,6 +187,8 @@ class PlaneRig:
     specular_amp: float = 1.0
     specular_width_rad: float = float(np.deg2rad(9.0))
     diffuse_amp: float = 0.05
+    reverberations: int = 2
+    reverb_gain: float = 0.2
     name: str = "plane"
 
     def _geometry(self, ctx: RenderContext) -> tuple[NDArray[np.float64], float, float]:
@@ -194,8 +212,17 @@ class PlaneRig:
         sig = np.sqrt(var)
         sig_ref = float(np.hypot(b.sigma_axial_mm, self.thickness_mm / np.sqrt(12.0)))
         peak = self.amplitude(inc) * np.sqrt(sig_ref / sig)  # wider and dimmer (Kim III-A)
-        d = _separable(ctx, d0, float(n_I[0]), float(n_I[1]))
-        # Only rows where the sheet can be within 5 sigma matter.
+        amp = 1.0
+        for n_rev in range(1, self.reverberations + 2):
+            # The n-th echo along a beam line (x fixed) is drawn at n times the sheet's depth,
+            # as thick along the beam as the first (one pulse) and n times as tilted.
+            d = _separable(ctx, n_rev * d0, n_rev * float(n_I[0]), float(n_I[1]))
+            self._draw(ctx, d, var, sig, amp * peak)
+            amp *= self.reverb_gain
+
+    def _draw(self, ctx: RenderContext, d: NDArray[np.float32], var: NDArray[np.float64],
+              sig: NDArray[np.float64], peak: NDArray[np.float64]) -> None:
+        """Add exp(-d²/2σ²)·peak over the rows where the sheet's distance d can be < 5 σ."""
         dmin_row = np.abs(d).min(axis=1)
         rows = np.flatnonzero(dmin_row < 5.0 * sig)
         if rows.size == 0:
@@ -203,7 +230,7 @@ class PlaneRig:
         r0, r1 = int(rows[0]), int(rows[-1]) + 1
         dd = d[r0:r1]
         k = (-0.5 / var[r0:r1]).astype(np.float32)[:, None]
-        e = cv2.exp(dd * dd * k)
+        e = np.asarray(cv2.exp(dd * dd * k), dtype=np.float32)
         e *= peak[r0:r1].astype(np.float32)[:, None]
         if self.half_size_mm < 1e4:
             # Finite sheet: in-plane coordinates of the pixel's point on the sheet.
@@ -220,7 +247,8 @@ class PlaneRig:
 
     def truth(self, ctx: RenderContext) -> list[Feature]:
         n_I, d0, inc = self._geometry(ctx)
-        sx, sy = ctx.setting.sx_mm_per_px, ctx.setting.sy_mm_per_px
+        # True depth of a row: its displayed depth times depth_scale.
+        sx, sy = ctx.setting.sx_mm_per_px, ctx.setting.sy_mm_per_px * ctx.depth_scale
         Ou, Ov = ctx.probe.isocenter_px
         # n_x sx (u - O_u) + n_y sy (v - O_v) + d0 = 0
         a, bb = n_I[0] * sx, n_I[1] * sy
@@ -432,7 +460,7 @@ class ScatterBox:
 
 def string_grid(T_W_G: NDArray[np.float64] | None = None, spacing_mm: float = 20.0,
                 layer_gap_mm: float = 20.0, diameter_mm: float = 0.36, length_mm: float = 80.0,
-                amplitude: float = 0.8) -> list[Tube]:
+                amplitude: float = 2.0) -> list[Tube]:
     """The 3x3 string grid of Kim IV-A: three strings along x_G at y_G = -s, 0, s (z_G = 0)
     crossing three along y_G at x_G = -s, 0, s (z_G = layer_gap)."""
     T = np.eye(4) if T_W_G is None else check_pose(T_W_G, "T_W_G")
@@ -452,14 +480,28 @@ def string_grid(T_W_G: NDArray[np.float64] | None = None, spacing_mm: float = 20
 class Scene:
     """What the probe looks at: a background medium and phantoms, all posed in W.
 
-    medium_scatter: scatter amplitude of the background (water: dark, low scatter);
-    attenuation_db_per_mm: two-way attenuation (dB per mm of depth).
+    medium_scatter: scatter amplitude of the background: water is anechoic, its scatter 66 dB
+    below a specular reflector, under the display's floor (PLUS's N-wire recordings show water
+    at the scanner's floor level, 95 % of it within 4 gray levels of it);
+    attenuation_db_per_mm: two-way attenuation (dB per mm of depth);
+    speed_of_sound_m_s: of the medium.  The scanner converts echo time to depth at
+    ``calib.sound_speed.SCANNER_SPEED_OF_SOUND_M_S``: a point at true depth y is drawn at y ·
+    c_scanner / c.
     """
 
     phantoms: list[Phantom] = field(default_factory=list)
-    medium_scatter: float = 0.005
+    medium_scatter: float = 0.0005
     attenuation_db_per_mm: float = 0.0
     beam: BeamModel = field(default_factory=BeamModel)
+    speed_of_sound_m_s: float = 1540.0
+
+    def __post_init__(self) -> None:
+        check_speed_of_sound(self.speed_of_sound_m_s)
+
+    @property
+    def depth_scale(self) -> float:
+        """True depth per displayed depth: c_medium / c_scanner (calib.sound_speed eq. 1)."""
+        return depth_scale(self.speed_of_sound_m_s)
 
 
 def plane_tank_scene(plane: PlaneRig | None = None) -> Scene:
@@ -502,7 +544,8 @@ def stylet_scene(p0_W: tuple[float, float, float] = (-12.5, 0.0, 0.0),
     phantoms: list[Phantom] = []
     if in_gelatin:
         phantoms.append(ScatterBox(make_pose(np.eye(3), p0_W), (60.0, 60.0, 60.0), 0.05))
-    phantoms.append(Tube(_t3(p0_W), p1, 0.42, 1.0, "stylet", "stylet"))
+    # A steel stylet: the strongest reflector in the gelatin (saturates on a real scanner).
+    phantoms.append(Tube(_t3(p0_W), p1, 0.42, 2.0, "stylet", "stylet"))
     return Scene(phantoms, attenuation_db_per_mm=0.05 if in_gelatin else 0.0)
 
 

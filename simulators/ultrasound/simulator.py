@@ -10,7 +10,12 @@ Per frame, with T_W_I = T_W_P · T_P_I (the paper's F(θ) · G without the scale
 3. gain and time-gain: E · 10^((gain_db + (tgc - attenuation) · y) / 20);
 4. log compression to 8 bits over ``dynamic_range_db``; outside the field of view
    (|x_I| > L/2 or y_I outside [0, D]) the frame is black;
-5. the scanner's overlays: depth and lateral rulers with ticks every 5 mm at the true scales.
+5. the scanner's overlays: depth and lateral rulers with ticks every 5 mm at the scanner's
+   scales, a title row, a grey bar and a focus marker.
+
+Depth: the scanner turns echo time into depth at 1540 m/s, so in a medium of speed c a point at
+true depth y is drawn at y · 1540 / c (water at 20 °C: 4 % deeper).  ``RenderTruth`` gives
+where things are drawn and ``depth_scale`` = c / 1540.
 
 Speckle and noise fields are drawn once per (seed, depth setting) and cropped at an offset
 derived from a hash of the pose, so a frame is a pure function of (seed, scene, pose, depth,
@@ -46,7 +51,9 @@ class RenderTruth:
     """Ground truth of one rendered frame.
 
     T_W_I: image frame in W (mm); depth_mm, sx_mm_per_px, sy_mm_per_px, isocenter_px: the
-    scales and O of eq. 2 used; lines / blobs / segments: what the phantoms look like in px.
+    scales and O of eq. 2 the scanner draws with (its rulers'); depth_scale: true depth per
+    displayed depth (c_medium / 1540 m/s: a row drawn at depth y shows what is at y ·
+    depth_scale); lines / blobs / segments: what the phantoms look like in px.
     """
 
     T_W_P: NDArray[np.float64]
@@ -59,6 +66,12 @@ class RenderTruth:
     lines: tuple[TrueLine, ...]
     blobs: tuple[TrueBlob, ...]
     segments: tuple[TrueSegment, ...]
+    depth_scale: float = 1.0
+
+    @property
+    def sy_true_mm_per_px(self) -> float:
+        """True mm per displayed px along the beam in this medium."""
+        return self.sy_mm_per_px * self.depth_scale
 
     @property
     def line(self) -> TrueLine | None:
@@ -78,12 +91,14 @@ class UltrasoundSimulator:
     dynamic_range_db / floor_db: log compression, an echo amplitude of 10^(floor/20) is black.
     noise_amp: electronic noise amplitude; tgc_db_per_mm: time-gain slope (dB per mm of depth);
     near_field_amp: clutter in the first millimetres (0 turns it off).
+    scanner_overlay: draw a scanner's title row, grey bar and focus marker besides the rulers.
     """
 
     def __init__(self, scene: Scene, probe_model: ProbeModel | None = None, *, seed: int = 0,
                  dynamic_range_db: float = 50.0, floor_db: float = -46.0,
-                 noise_amp: float = 0.003, tgc_db_per_mm: float | None = None,
-                 near_field_amp: float = 0.0, layout: ScaleBarLayout = DEFAULT_LAYOUT) -> None:
+                 noise_amp: float = 0.001, tgc_db_per_mm: float | None = None,
+                 near_field_amp: float = 0.0, layout: ScaleBarLayout = DEFAULT_LAYOUT,
+                 scanner_overlay: bool = True) -> None:
         self.scene = scene
         self.probe = probe_model or ProbeModel()
         self.seed = int(seed)
@@ -94,6 +109,7 @@ class UltrasoundSimulator:
                               else float(tgc_db_per_mm))
         self.near_field_amp = float(near_field_amp)
         self.layout = layout
+        self.scanner_overlay = bool(scanner_overlay)
         self._cache: dict[float, dict[str, object]] = {}
 
     # -- per depth setting, computed once ---------------------------------------------------
@@ -155,7 +171,31 @@ class UltrasoundSimulator:
             length = L.major_tick_len_px if k % L.major_every == 0 else L.minor_tick_len_px
             v0 = L.lateral_ruler_rows[0]
             ov[v0:v0 + length, :] = np.maximum(ov[v0:v0 + length, :], coverage(u, w)[None, :])
-        return np.rint(255.0 * ov).astype(np.uint8)
+        out = np.rint(255.0 * ov).astype(np.uint8)
+        if self.scanner_overlay:
+            self._draw_scanner_overlay(out, s.depth_mm)
+        return out
+
+    def _draw_scanner_overlay(self, out: NDArray[np.uint8], depth_mm: float) -> None:
+        """What a scanner draws besides the rulers (modelled on PLUS's N-wire recordings: a
+        title row, a vertical grey bar and a focus marker), outside the field of view."""
+        h = out.shape[0]
+        # Title row in the bottom margin: white anti-aliased strokes, 10 px high.
+        title = f"TRUSBOT-SIM  7.5MHz  D {depth_mm / 10.0:.1f}cm  DR {self.dynamic_range_db:g}dB"
+        cv2.putText(out, title, (12, h - 9), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1,
+                    cv2.LINE_AA)
+        # Grey bar at the left edge: the display's gray map, 0 at the bottom, 255 at the top.
+        v0, v1 = 60, min(h - 40, 260)
+        ramp = np.linspace(255.0, 0.0, v1 - v0)[:, None]
+        out[v0:v1, 2:10] = np.maximum(out[v0:v1, 2:10], np.rint(ramp).astype(np.uint8))
+        # Focus marker: a small triangle left of the depth ruler at the beam's focal depth.
+        p = self.probe
+        s = p.setting(depth_mm)
+        vf = p.isocenter_px[1] + self.scene.beam.focus_depth_mm / s.sy_mm_per_px
+        u0 = self.layout.depth_ruler_cols[0] - 10
+        if 0 <= vf < h and u0 > 8:
+            tri = np.array([[u0, vf - 4], [u0 + 6, vf], [u0, vf + 4]], dtype=np.int32)
+            cv2.fillPoly(out, [tri], 200, cv2.LINE_AA)
 
     # -- one frame ---------------------------------------------------------------------------
     def context(self, T_W_P: NDArray[np.float64], depth_mm: float) -> RenderContext:
@@ -164,9 +204,11 @@ class UltrasoundSimulator:
         c = self._depth_cache(depth_mm)
         h, w = self.probe.height_px, self.probe.width_px
         scatter = np.full((h, w), self.scene.medium_scatter, dtype=np.float32)
+        k = self.scene.depth_scale
+        y_true = c["y_mm"] if k == 1.0 else c["y_mm"] * k  # type: ignore[operator]
         return RenderContext(self.probe, self.probe.setting(depth_mm), self.scene.beam,
-                             T_W_P @ self.probe.T_P_I, c["x_mm"], c["y_mm"],  # type: ignore[arg-type]
-                             scatter, np.zeros((h, w), dtype=np.float32))
+                             T_W_P @ self.probe.T_P_I, c["x_mm"], y_true,  # type: ignore[arg-type]
+                             scatter, np.zeros((h, w), dtype=np.float32), k)
 
     def truth(self, T_W_P: NDArray[np.float64], depth_mm: float = 60.0,
               gain_db: float = 0.0) -> RenderTruth:
@@ -185,7 +227,7 @@ class UltrasoundSimulator:
             s.sy_mm_per_px, self.probe.isocenter_px,
             tuple(f for f in feats if isinstance(f, TrueLine)),
             tuple(f for f in feats if isinstance(f, TrueBlob)),
-            tuple(f for f in feats if isinstance(f, TrueSegment)))
+            tuple(f for f in feats if isinstance(f, TrueSegment)), ctx.depth_scale)
 
     def _offsets(self, T_W_P: NDArray[np.float64], depth_mm: float, gain_db: float
                  ) -> tuple[int, ...]:
