@@ -246,7 +246,7 @@ def find_fiducials(image: NDArray[np.uint8], phantom: MultiNPhantom, *,
         for frm in reversed(back):
             chain.append(int(frm[chain[-1]]))
         used = idx[chain].ravel()
-        if np.unique(used).size != used.size:
+        if len(set(used.tolist())) != used.size:
             continue  # a blob in two non-consecutive lines: no valid set this way
         if best is None or total[j] > best[0]:
             best = (float(total[j]), chain[::-1])
