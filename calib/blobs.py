@@ -117,8 +117,8 @@ def detect_blob(image: NDArray[np.uint8], *, sigma_px: float = 2.0, min_contrast
     vv, uu = np.mgrid[v0:v1, u0:u1]
     cu = float((wts * uu).sum() / s)
     cv = float((wts * vv).sum() / s)
-    area = int(np.count_nonzero(wts > 0))
-    return BlobDetection((cu, cv), area, local_peak - bg, (u0, v0, u1, v1))
+    n_px = int(np.count_nonzero(wts > 0))
+    return BlobDetection((cu, cv), n_px, local_peak - bg, (u0, v0, u1, v1))
 
 
 @dataclass(frozen=True)
