@@ -322,6 +322,48 @@ class ProbeCadSettings(Strict):
         return self
 
 
+class ProbeProfileSettings(Strict):
+    """What the detectors need to know of a real probe and scanner (README "Real probes").
+
+    Everything else follows from the frame itself (its noise floor, the echo's width); these
+    are the scanner's facts a frame does not tell.  Lengths in mm are turned into px with
+    ``spacing_mm_per_px``, or with the CAD's nominal scales at the grabber's depth when unset.
+    """
+
+    spacing_mm_per_px: Annotated[float, Field(ge=0.01, le=2.0)] | None = None
+    """Approximate pixel size (mm/px) of the frames as grabbed."""
+    image_roi_px: tuple[int, int, int, int] | None = None
+    """(u0, v0, u1, v1), half-open: where the scanner draws the picture (PLUS's clip
+    rectangle); detectors search only there.  Default: the whole frame."""
+    min_line_length_mm: Annotated[float, Field(gt=0.0, le=200.0)] = 15.0
+    """The plane's line must be at least this long in the picture."""
+    max_echo_thickness_mm: Annotated[float, Field(gt=0.0, le=30.0)] = 6.0
+    """Thickest echo of a plane (beam thickness seen across a tilted plane, saturation)."""
+    max_line_angle_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 60.0
+    """Steepest line searched, from the lateral axis (beyond it no specular echo returns)."""
+
+    @model_validator(mode="after")
+    def _roi(self) -> ProbeProfileSettings:
+        if self.image_roi_px is not None:
+            u0, v0, u1, v1 = self.image_roi_px
+            if not (0 <= u0 < u1 and 0 <= v0 < v1 and min(u1 - u0, v1 - v0) >= 16):
+                raise ValueError(f"image_roi_px {self.image_roi_px} must be (u0, v0, u1, v1) "
+                                 "with u0 < u1, v0 < v1, at least 16 px a side")
+        return self
+
+
+class CalibrationMediumSettings(Strict):
+    """The medium the probe is calibrated in (calib.sound_speed).  The scanner draws depth at
+    1540 m/s; in water of 20 °C (1482 m/s) every depth is drawn 3.9 % too deep, and the
+    calibration corrects for it when it knows the medium."""
+
+    water_temperature_c: Annotated[float, Field(ge=0.0, le=60.0)] = 20.0
+    """The tank's water temperature (°C), when ``speed_of_sound_m_s`` is not set."""
+    speed_of_sound_m_s: Annotated[float, Field(ge=1300.0, le=1700.0)] | None = None
+    """The medium's speed of sound, overriding the water temperature (e.g. 1540 for a
+    tissue-mimicking phantom)."""
+
+
 class CalibrationWorkspace(Strict):
     """Joint ranges (deg, deg, deg, mm) the probe calibration may use; within joint limits."""
 
@@ -391,6 +433,10 @@ class GuidanceSettings(Strict):
     """Wait after a move before a frame counts (vibration, the state's publish period)."""
     handeye: HandEyeSettings = HandEyeSettings()
     """arm6 systems: the fixed probe and its hand-eye calibration."""
+    probe_profile: ProbeProfileSettings = ProbeProfileSettings()
+    """The probe and scanner as the detectors need them."""
+    calibration_medium: CalibrationMediumSettings = CalibrationMediumSettings()
+    """Where the probe calibration happens (its speed of sound)."""
 
 
 class AccessSettings(Strict):
