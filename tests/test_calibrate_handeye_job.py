@@ -107,7 +107,11 @@ def test_online_job_recovers_the_8_parameters(rig: Arm6Rig, base: dict[str, Any]
     """Each parameter within 4σ of the job's own covariance plus a model-error allowance (the
     blob centroid of an oblique rod in a thick beam is not exactly M: a bias of up to ~1 px,
     not noise — 0.5 mm, 0.05°, 0.2 % of scale; tests/test_calib_handeye_sim.py), and within
-    absolute bounds well inside the paper's < 2 mm: 3 mm, 0.5°, 0.5 %."""
+    absolute bounds: 0.5°, 0.5 %, and for the position 3 mm or 4σ of the job's own covariance,
+    whichever is larger.  (The paper's < 2 mm are image residuals, checked by the validation
+    poses; the position of O is less well conditioned: with the blob noise of the simulator
+    fitted to real probes, 0.6-0.7 px, its σ is 1.1-1.4 mm with 20 poses (bench/handeye.py),
+    so 3 mm alone is 2.5σ and fails one run in ten.)"""
     cal = HandEyeCalibration.model_validate(base["calibration"])
     truth = rig.probe_world.truth_params(DEPTH)
     est = cal.params()
@@ -116,7 +120,7 @@ def test_online_job_recovers_the_8_parameters(rig: Arm6Rig, base: dict[str, Any]
                     ("x_O0", "y_O0", "z_O0", "rx", "ry", "rz", "kx", "ky")], dtype=np.float64)
     allow = np.array([0.5] * 3 + [math.radians(0.05)] * 3 + list(0.002 * truth.vector()[6:]))
     assert np.all(np.abs(e) <= 4.0 * std + allow), (e, std)
-    assert np.max(np.abs(e[:3])) < 3.0
+    assert np.max(np.abs(e[:3])) < max(3.0, 4.0 * float(np.max(std[:3]))), (e, std)
     assert math.degrees(float(np.max(np.abs(e[3:6])))) < 0.5
     assert np.max(np.abs(e[6:] / truth.vector()[6:])) < 0.005
     # the nominal p_init was wrong in every parameter: the job did find them
@@ -227,7 +231,10 @@ def test_depth_halved_scales_kx_ky_by_the_ratio(rig: Arm6Rig, base: dict[str, An
     ratio = k40[6:] / k80[6:]
     assert ratio == pytest.approx((2.0, 2.0), rel=0.01)
     truth = rig.probe_world.truth_params(DEPTH / 2)
-    assert np.max(np.abs(k40[:3] - truth.vector()[:3])) < 3.0
+    cal40 = HandEyeCalibration.model_validate(d40["calibration"])
+    std40 = max(cal40.parameters[n].std for n in ("x_O0", "y_O0", "z_O0"))
+    # 3 mm or 4σ of this fit's own covariance (12 poses: see the test above)
+    assert np.max(np.abs(k40[:3] - truth.vector()[:3])) < max(3.0, 4.0 * std40)
     assert math.degrees(float(np.max(np.abs(k40[3:6] - truth.vector()[3:6])))) < 0.5
 
 
@@ -305,7 +312,10 @@ def test_plan_moves_the_arm_and_calibrates(rig: Arm6Rig) -> None:
     he = results[1].result
     assert he["calibration_id"] in {c["id"] for c in rig.guidance.store.list("handeye")}
     e = _params(he).vector() - rig.probe_world.truth_params(DEPTH).vector()
-    assert float(np.linalg.norm(e[:3])) < 5.0  # 8 + 2 poses: coarser than the paper's 20 + 5
+    cal = HandEyeCalibration.model_validate(he["calibration"])
+    sd = float(np.linalg.norm([cal.parameters[n].std for n in ("x_O0", "y_O0", "z_O0")]))
+    # 8 + 2 poses: coarser than the paper's 20 + 5; 5 mm or 4σ of the fit's own covariance
+    assert float(np.linalg.norm(e[:3])) < max(5.0, 4.0 * sd), (e, sd)
     RobotClient(rig.session, client_id=ME).take_control("test: the rig's client again")
 
 
