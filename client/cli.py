@@ -710,20 +710,38 @@ def calibrate_probe_cmd(
         typer.Option(help="Second depth setting for the isocenter (mm); 0: use the CAD isocenter."),
     ] = 80.0,
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits.")] = 1.0,
+    water_temperature: Annotated[float | None, typer.Option(
+        "--water-temperature", help="The tank's water (°C): its speed of sound corrects depth."
+    )] = None,
+    speed_of_sound: Annotated[float | None, typer.Option(
+        "--speed-of-sound", help="The medium's speed of sound (m/s), e.g. 1540 for a "
+        "tissue-mimicking phantom; overrides --water-temperature.")] = None,
     no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    """Plan poses, move the robot through them, detect the plane, solve and store."""
+    """Plan poses, move the robot through them, detect the plane, solve and store.
+
+    The scanner draws depth at 1540 m/s; the calibration corrects for the medium's speed
+    (--speed-of-sound, --water-temperature, else [guidance.calibration_medium])."""
+    from pydantic import ValidationError
+
     from protocol.messages import CalibrateProbeRequest, JobReply
 
-    req = CalibrateProbeRequest(
-        client=CLI_ID,
-        n_poses=poses,
-        depth_mm=depth,
-        second_depth_mm=second_depth or None,
-        speed_scale=speed,
-    )
+    try:
+        req = CalibrateProbeRequest(
+            client=CLI_ID,
+            n_poses=poses,
+            depth_mm=depth,
+            second_depth_mm=second_depth or None,
+            speed_scale=speed,
+            water_temperature_c=water_temperature,
+            speed_of_sound_m_s=speed_of_sound,
+        )
+    except ValidationError as exc:
+        for e in exc.errors(include_url=False):
+            err_console.print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}")
+        raise typer.Exit(2) from None
     try:
         r = _guidance_call(connect, system, "calibrate_probe", req, JobReply)
         job_id = r.job.progress.job_id

@@ -281,6 +281,9 @@ class SimSettings(Strict):
     seed: int = 1
     encoder_noise_counts: Annotated[float, Field(ge=0.0, le=100.0)] = 0.0
     tick_hz: Annotated[float, Field(ge=50.0, le=2000.0)] = 500.0
+    water_temperature_c: Annotated[float, Field(ge=0.0, le=60.0)] = 20.0
+    """The simulated tank's water (the plane rig's scene): its speed of sound is the truth the
+    probe calibration's ``[guidance.calibration_medium]`` must be told."""
 
 
 class GrabberSettings(Strict):

@@ -25,6 +25,7 @@ def prepare_sim_probe(config: RobotConfig) -> object:
     the simulated drives start: heavy one-off work in the same process must not starve their
     heartbeats (a 150 ms stall is a drive loss). An ``arm6`` system gets the fixed probe that
     watches the arm's instrument rod (simulators/fixed_probe_world.py)."""
+    from calib.sound_speed import water_speed_of_sound
     from simulators.probe_world import SimProbeWorld
 
     if config.kinematics.model == "arm6":
@@ -38,6 +39,7 @@ def prepare_sim_probe(config: RobotConfig) -> object:
         scene=config.guidance.sim_scene,
         seed=config.sim.seed,
         depth_mm=config.guidance.grabber.depth_mm,
+        water_speed_m_s=water_speed_of_sound(config.sim.water_temperature_c),
     )
     world.render(0.0)  # warm the caches
     return world

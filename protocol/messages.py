@@ -263,6 +263,13 @@ class CalibrateProbeRequest(Request):
     max_incidence_deg: Annotated[float, Field(gt=0.0, lt=60.0, allow_inf_nan=False)] = 20.0
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+    speed_of_sound_m_s: Annotated[float, Field(ge=1300.0, le=1700.0,
+                                               allow_inf_nan=False)] | None = None
+    """The calibration medium's speed of sound (m/s); None: ``water_temperature_c``, else the
+    configuration's ``[guidance.calibration_medium]``."""
+    water_temperature_c: Annotated[float, Field(ge=0.0, le=60.0,
+                                                allow_inf_nan=False)] | None = None
+    """The tank's water temperature (°C), when no speed is given."""
 
 
 class CalibrateHandEyeRequest(Request):

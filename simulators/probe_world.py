@@ -38,9 +38,13 @@ SceneName = Literal["plane", "grid", "gelatin", "stylet"]
 SCENES: tuple[str, ...] = ("plane", "grid", "gelatin", "stylet")
 
 
-def make_scene(name: str) -> Scene:
+def make_scene(name: str, water_speed_m_s: float = 1540.0) -> Scene:
+    """A scene by name; the plane rig's tank is water of ``water_speed_m_s``.  (The string
+    grid is simulated at 1540 m/s: the validation does not correct its water tank yet.)"""
     if name == "plane":
-        return plane_tank_scene()
+        scene = plane_tank_scene()
+        scene.speed_of_sound_m_s = float(water_speed_m_s)
+        return scene
     if name == "grid":
         return string_grid_scene()
     if name == "gelatin":
@@ -62,8 +66,10 @@ class SimProbeWorld:
         gain_db: float = 0.0,
         plane_depth_mm: float = 35.0,
         probe: ProbeModel | None = None,
+        water_speed_m_s: float = 1540.0,
     ) -> None:
         self.kinematics = kinematics
+        self.water_speed_m_s = float(water_speed_m_s)
         self.probe = probe or ProbeModel()
         self.depth_mm = depth_mm
         self.gain_db = gain_db
@@ -92,7 +98,7 @@ class SimProbeWorld:
         probe (centre 30 mm deep, mid-array); the stylet segment implanted through the TRUE
         needle guide (its distal end at the guide's q, 25 mm along g)."""
         if name == "plane":
-            scene = make_scene("plane")
+            scene = make_scene("plane", self.water_speed_m_s)
             self.phantom_pose_W = None
         else:
             T_W_P = self.true_T_W_P() if hasattr(self, "_q_true") else np.eye(4)

@@ -255,3 +255,42 @@ def test_schema_in_docs_is_current() -> None:
     root = Path(__file__).resolve().parents[1] / "docs"
     for name, model in SCHEMAS.items():
         assert (root / name).read_text() == render(model), f"run docs/export_schemas.py ({name})"
+
+
+@pytest.mark.slow
+def test_calibration_in_water_corrects_the_speed_of_sound(rig: StackRig) -> None:
+    """The simulated tank holds water at 20 °C (1482 m/s): the scanner draws every depth 3.9 %
+    too deep.  The job told the medium (the configuration's default: water at 20 °C) records
+    it and its depth scale in the medium, s_y · c / 1540, is the truth's within 0.1 %; told
+    nothing (1540 m/s, as if in tissue) the same frames give a depth scale 3.9 % off (the issue:
+    at least 3 %), and the probe's offset along the beam pays for it."""
+    from calib.sound_speed import SCANNER_SPEED_OF_SOUND_M_S, water_speed_of_sound
+
+    c_water = water_speed_of_sound(20.0)
+    truth: ProbeModel = rig.probe_world.probe
+    assert rig.probe_world.water_speed_m_s == pytest.approx(c_water)
+    results = {}
+    for told in (None, SCANNER_SPEED_OF_SOUND_M_S):
+        r = call(rig.session, K.guidance_cmd("calibrate_probe", ME),
+                 CalibrateProbeRequest(n_poses=14, speed_of_sound_m_s=told), JobReply, 5.0)
+        st = _wait_job(rig, r.job.progress.job_id)
+        assert st.progress.state is JobState.DONE, st.error
+        assert st.result is not None
+        results[told] = st.result["calibration"]
+    for told, cal in results.items():
+        medium = cal["sound_speed"]["calibration_medium_m_s"]
+        assert medium == pytest.approx(c_water if told is None else SCANNER_SPEED_OF_SOUND_M_S)
+        D = next(iter(cal["scales_mm_per_px"]))
+        _sx, sy = cal["scales_mm_per_px"][D]
+        true_sy_water = truth.scales(float(D))[1] * c_water / SCANNER_SPEED_OF_SOUND_M_S
+        err = sy * medium / SCANNER_SPEED_OF_SOUND_M_S / true_sy_water - 1.0
+        if told is None:
+            assert abs(err) <= 1e-3, err
+            # the stored scales are the scanner's (for use in tissue), as its rulers read
+            assert sy == pytest.approx(truth.scales(float(D))[1], rel=1e-3)
+        else:
+            assert abs(err) >= 0.03, err
+    dt_ok, _ = pose_difference(np.asarray(results[None]["T_P_I"]), truth.T_P_I)
+    dt_bad, _ = pose_difference(np.asarray(results[SCANNER_SPEED_OF_SOUND_M_S]["T_P_I"]),
+                                truth.T_P_I)
+    assert dt_ok < 0.5 and dt_bad > dt_ok

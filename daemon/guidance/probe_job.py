@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from calib.kinematics import JointLimits, TrusKinematics
-from calib.lines import detect_line
+from calib.lines import LineMiss
 from calib.probe import (
     LineObservation,
     ProbeCalibrationError,
@@ -29,8 +29,10 @@ from calib.probe import (
     scales_from_scale_bars,
 )
 from calib.scale import detect_scale
-from daemon.config import ProbeCadSettings, RobotConfig
+from calib.sound_speed import SCANNER_SPEED_OF_SOUND_M_S, depth_scale
+from daemon.config import ProbeCadSettings, ProbeProfileSettings, RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
+from daemon.guidance.detection import LineDetector, line_detector, medium_speed_of_sound
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.jobs import JobContext
 from protocol.client import RobotClient
@@ -118,6 +120,11 @@ class ProbeObservations(BaseModel):
         | None
     ) = None
     """T_flange of the kinematics used to turn joints into T_R_P (identity if absent)."""
+    speed_of_sound_m_s: Annotated[float, Field(ge=1300.0, le=1700.0,
+                                               allow_inf_nan=False)] | None = None
+    """The medium the frames were taken in (m/s); the scales are the scanner's (1540 m/s) and
+    the depth scale is corrected by c / 1540 (calib.sound_speed).  Absent: 1540 m/s, no
+    correction (an older OBS.json, or a tissue-mimicking phantom)."""
 
 
 # ------------------------------------------------------------------------ the online job
@@ -185,16 +192,24 @@ class ProbeCalibrationJob:
             return nominal_scales(self.config.guidance.probe_cad, depth)
         return scales_from_scale_bars(det)
 
+    def _detector(self, depth_mm: float) -> LineDetector:
+        g = self.config.guidance
+        return line_detector(g.probe_profile, g.probe_cad, depth_mm)
+
     def _prior_plane(
-        self, ctx: JobContext, T_cad: np.ndarray, scales: Scales, O_px: tuple[float, float]
+        self, ctx: JobContext, T_cad: np.ndarray, scales: Scales, O_px: tuple[float, float],
+        depth_mm: float
     ) -> tuple[np.ndarray, float]:
         """The plane near the current pose from one frame and the CAD calibration: through
         the detected line, normal along the beam (the operator set the rig facing the probe)."""
         f = self._frame(ctx, time.monotonic())
-        det = detect_line(f.image)
+        found = self._detector(depth_mm)(f.image)
+        det = found.line
         if det is None:
             raise WrongStateError(
                 "no plane line in view at the start pose: place the plane rig under the probe"
+                f" (the line detector: {found.reason.value if found.reason else 'none'}: "
+                f"{found.message})"
             )
         T_R_P = np.asarray(f.info.T_R_P)
         u, v = det.point_px
@@ -232,7 +247,15 @@ class ProbeCalibrationJob:
             else:
                 log.warning("the scanner's depth cannot be changed here: CAD isocenter")
                 second = None
-        n_R, d = self._prior_plane(ctx, T_cad, scales[float(depth)], cad.isocenter_px)
+        # The scanner's scales (its rulers, at 1540 m/s) and the true ones in the calibration's
+        # medium (calib.sound_speed eq. 1): depth is drawn c0 / c too deep in water.
+        speed = medium_speed_of_sound(self.config.guidance.calibration_medium,
+                                      req.speed_of_sound_m_s, req.water_temperature_c)
+        k_depth = depth_scale(speed)
+        scanner_scales = scales
+        scales = {D: Scales(s.sx_mm_per_px, s.sy_mm_per_px * k_depth) for D, s in
+                  scanner_scales.items()}
+        n_R, d = self._prior_plane(ctx, T_cad, scales[float(depth)], cad.isocenter_px, depth)
         ctx.progress(0.03, "plan", "planning poses")
         try:
             plan = plan_poses(
@@ -258,6 +281,8 @@ class ProbeCalibrationJob:
             raise InvalidArgumentError(f"pose planning failed: {exc}") from None
         obs: list[LineObservation] = []
         missed: list[int] = []
+        why_missed: dict[str, int] = {}
+        detectors = {D: self._detector(D) for D in scales}
         n = len(plan.q)
         for i, (q, depths) in enumerate(zip(plan.q, plan.depths_mm, strict=True)):
             ctx.progress(0.05 + 0.85 * i / n, "acquire", f"pose {i + 1}/{n}")
@@ -267,9 +292,12 @@ class ProbeCalibrationJob:
                     self.set_depth(D)
                     t_rest = time.monotonic()
                 f = self._frame(ctx, t_rest)
-                det = detect_line(f.image)
+                found = detectors[D](f.image)
+                det = found.line
                 if det is None:
                     missed.append(i)
+                    why = (found.reason or LineMiss.NO_CANDIDATE).value
+                    why_missed[why] = why_missed.get(why, 0) + 1
                 else:
                     obs.append(LineObservation.from_detection(np.asarray(f.info.T_R_P), det, D))
                 if depth != D:
@@ -289,31 +317,48 @@ class ProbeCalibrationJob:
             raise InvalidArgumentError(f"calibration failed: {exc}") from None
         ctx.progress(0.97, "return", "moving back to the start pose")
         self._move(ctx, q_start, req.speed_scale)
-        result = cal.to_dict()
+        result = with_scanner_scales(cal.to_dict(), speed)
         provenance = {
             "source": "calibrate_probe job",
             "job_id": ctx.job.id,
             "n_poses": n,
             "n_lines": len(obs),
             "missed_poses": missed,
+            "missed_why": why_missed,
             "depths_mm": sorted(scales),
             "request": req.model_dump(),
             "system": self.config.system.name,
             "grabber": self.config.guidance.grabber.backend,
             "plan_condition": plan.predicted_condition,
         }
-        obs_doc = observations_document(obs, scales, cad, O_known=None if second is not None
-                                        else cad.isocenter_px)
+        obs_doc = observations_document(obs, scanner_scales, cad, O_known=None if second
+                                        is not None else cad.isocenter_px, speed_m_s=speed)
         provenance["observations"] = obs_doc  # OBS.json: `trusbot calib probe` reproduces it
         cal_id = self.save(result, provenance)
         return {"calibration_id": cal_id, "calibration": result, "provenance": provenance}
 
 
+def with_scanner_scales(result: dict[str, Any], speed_m_s: float) -> dict[str, Any]:
+    """A CAL.json solved in a medium of ``speed_m_s`` with the scales as the scanner draws them
+    (at 1540 m/s: what the calibration is used with, in tissue) and the medium recorded:
+    ``sound_speed`` = {calibration_medium_m_s, depth_scale (c / c0), scales_for_m_s}.  The
+    geometry (T_P_I, O) is the medium's true one and does not depend on c."""
+    k = depth_scale(speed_m_s)
+    out = dict(result)
+    out["scales_mm_per_px"] = {D: [sx, sy / k] for D, (sx, sy) in
+                               result["scales_mm_per_px"].items()}
+    out["sound_speed"] = {"calibration_medium_m_s": float(speed_m_s), "depth_scale": k,
+                          "scales_for_m_s": SCANNER_SPEED_OF_SOUND_M_S}
+    return out
+
+
 def observations_document(obs: Sequence[LineObservation], scales: dict[float, Scales],
                           cad: ProbeCadSettings,
-                          O_known: tuple[float, float] | None) -> dict[str, Any]:
-    """The OBS.json of an online calibration (the measured T_R_P and the detected lines), so
-    the offline solver reproduces the stored result exactly."""
+                          O_known: tuple[float, float] | None,
+                          speed_m_s: float | None = None) -> dict[str, Any]:
+    """The OBS.json of an online calibration (the measured T_R_P and the detected lines, the
+    scanner's scales and the medium's speed of sound), so the offline solver reproduces the
+    stored result exactly."""
     doc = ProbeObservations(
         observations=[ObservationRecord(
             T_R_P=np.asarray(o.T_R_P).tolist(),
@@ -323,6 +368,7 @@ def observations_document(obs: Sequence[LineObservation], scales: dict[float, Sc
         scales_mm_per_px={f"{D:g}": [s.sx_mm_per_px, s.sy_mm_per_px] for D, s in scales.items()},
         isocenter_px=None if O_known is None else [float(O_known[0]), float(O_known[1])],
         cad=cad,
+        speed_of_sound_m_s=speed_m_s,
     )
     return doc.model_dump(mode="json")
 
@@ -361,14 +407,18 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
             sd = detect_scale(image)
             if sd is not None:
                 scales[rec.depth_mm] = scales_from_scale_bars(sd)
-        det = detect_line(image)
-        if det is None:
+        found = line_detector(ProbeProfileSettings(), doc.cad, rec.depth_mm)(image)
+        if found.line is None:
             skipped.append(i)
             continue
-        obs.append(LineObservation.from_detection(T, det, rec.depth_mm))
+        obs.append(LineObservation.from_detection(T, found.line, rec.depth_mm))
     for o in obs:
         if o.depth_mm not in scales:
             scales[o.depth_mm] = nominal_scales(doc.cad, o.depth_mm)
+    speed = (SCANNER_SPEED_OF_SOUND_M_S if doc.speed_of_sound_m_s is None
+             else float(doc.speed_of_sound_m_s))
+    k_depth = depth_scale(speed)
+    scales = {D: Scales(s.sx_mm_per_px, s.sy_mm_per_px * k_depth) for D, s in scales.items()}
     two_depths = len({o.depth_mm for o in obs}) > 1
     O_px = (
         doc.isocenter_px
@@ -386,7 +436,7 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         raise InvalidArgumentError(f"calibration failed: {exc}") from None
     return {
         "format": "trusbot.probe-calibration.v1",
-        **cal.to_dict(),
+        **with_scanner_scales(cal.to_dict(), speed),
         "provenance": {
             "source": "offline",
             "n_observations": len(doc.observations),
