@@ -1,6 +1,7 @@
 """The simulated TRUS robot: one simulated CiA 402 drive per joint of the robot config on the
-configured CAN channel, ticked by one runner, with the true joint positions published under the
-``sim/`` keys (only simulators read them; the guidance simulator renders from them)."""
+configured CAN channel (all on one :class:`SimBus`), ticked by one runner, with the true joint
+positions published under the ``sim/`` keys (only simulators read them; the guidance simulator
+renders from them)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import zenoh
 
 from daemon.config import RobotConfig
 from protocol.keys import Keys
-from simulators.cia402.drive import DriveTruth, SimDrive, SimDriveRunner
+from simulators.cia402.drive import DriveTruth, SimBus, SimDrive, SimDriveRunner
 
 log = logging.getLogger(__name__)
 
@@ -35,11 +36,12 @@ class SimRobotWorld:
     def __enter__(self) -> SimRobotWorld:
         cfg = self.config
         try:
+            bus = SimBus(interface=cfg.can.interface, channel=cfg.can.channel)
+            self._stack.callback(bus.close)
             for i, j in enumerate(cfg.joints):
                 drive = SimDrive(
                     j.node_id,
-                    interface=cfg.can.interface,
-                    channel=cfg.can.channel,
+                    bus=bus,
                     seed=cfg.sim.seed * 1000 + i,
                     encoder_noise_counts=cfg.sim.encoder_noise_counts,
                     # the robot stands at its home position when switched on: homing by

@@ -3,6 +3,7 @@ and a check that fails any test which leaves a thread running (python-can's conf
 
 from __future__ import annotations
 
+import compileall
 import gc
 import itertools
 import os
@@ -20,6 +21,19 @@ if TYPE_CHECKING:
     from tests.service_rig import ServiceRig
 
 _counter = itertools.count()
+
+_ROOT = Path(__file__).resolve().parent.parent
+_PACKAGES = ("calib", "client", "daemon", "drivers", "protocol", "simulators", "workstation")
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the project's modules before any test runs. Where PYTHONDONTWRITEBYTECODE is
+    set, a module first imported inside a test (``client.cli`` by the demo, say) is compiled
+    from source holding the GIL, which stalls the robot service running in the same process
+    (installed packages get their bytecode from ``[tool.uv] compile-bytecode``)."""
+    for name in _PACKAGES:
+        if (_ROOT / name).is_dir():
+            compileall.compile_dir(_ROOT / name, quiet=1, workers=1)
 
 
 @pytest.fixture

@@ -61,5 +61,7 @@ def test_arm_demo_calibrates_the_fixed_probe(tmp_path: Path) -> None:
         cal = HandEyeCalibration.model_validate(store.load("handeye", None)["result"])
         e = cal.params().vector() - rig.probe_world.truth_params(rig.config.guidance.grabber
                                                                  .depth_mm).vector()
-        assert float(np.max(np.abs(e[:3]))) < 3.0  # as tests/test_calibrate_handeye_job.py
+        std = np.array([cal.parameters[n].std for n in ("x_O0", "y_O0", "z_O0")])
+        # as tests/test_calibrate_handeye_job.py: 3 mm or 4σ of the fit's own covariance
+        assert float(np.max(np.abs(e[:3]))) < max(3.0, 4.0 * float(np.max(std))), (e, std)
         assert rig.robot.state().mode is RobotMode.DISABLED

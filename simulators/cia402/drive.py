@@ -5,8 +5,9 @@ Communication (CiA 301) is a canopen ``LocalNode`` built from ``trusbot_drive.ed
 heartbeats and EMCY are handled here so that the PDO mapping, COB-IDs and transmission types in
 the object dictionary are honoured exactly as the master wrote them by SDO.
 
-Threads: frames are handled on reception by the canopen network's python-can ``Notifier``
-thread (one per drive: SDO, NMT, SYNC → TPDO, RPDO, master heartbeat); time-driven work (physics,
+Threads: frames are handled on reception by a python-can ``Notifier`` thread (one per drive, or
+one per :class:`SimBus` for all the drives that share it: SDO, NMT, SYNC → TPDO, RPDO, master
+heartbeat); time-driven work (physics,
 heartbeat production, heartbeat consumer supervision, event-driven TPDOs) is done by
 :meth:`SimDrive.tick`, called at a fixed rate by one :class:`SimDriveRunner` thread for any number
 of drives. One lock per drive serialises both.
@@ -258,8 +259,82 @@ def _error_register(code: int) -> int:
     return reg
 
 
+class SimBus:
+    """One python-can bus and one receive thread shared by the simulated drives of one robot.
+
+    Real drives each have their own transceiver; simulated ones on a per-drive python-can bus
+    cost one receive thread per drive and, on the ``virtual`` interface, one deep copy of every
+    frame per drive, although a drive only acts on a handful of COB-IDs. On a 2-core machine,
+    with the master and the image guidance in the same process (the test rigs), that work
+    starved the master's receive thread until drive heartbeats arrived seconds late. Drives
+    given ``bus=`` share this one: a frame is received once and handed only to the drives whose
+    receive COB-IDs (NMT, SYNC, SDO request, master heartbeat, RPDOs) it carries. The drives do
+    not see each other's frames (a real drive ignores them too).
+
+    ``close()`` (safe twice) stops receiving and releases the bus; close the drives first.
+    """
+
+    NOTIFIER_CYCLE = 0.05
+
+    def __init__(
+        self,
+        *,
+        interface: str = "virtual",
+        channel: str = "trusbot-sim",
+        bus_kwargs: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.bus = can.Bus(interface=interface, channel=channel, **dict(bus_kwargs or {}))
+        self._drives: tuple[SimDrive, ...] = ()
+        self._lock = threading.Lock()
+        self._closed = False
+        self._notifier = can.Notifier(self.bus, [self._Receiver(self)], self.NOTIFIER_CYCLE)
+
+    class _Receiver(can.Listener):
+        def __init__(self, owner: SimBus) -> None:
+            self._owner = owner
+
+        def on_message_received(self, msg: can.Message) -> None:
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                return
+            cob = msg.arbitration_id
+            for drive in self._owner._drives:
+                if cob in drive._rx_cobs:
+                    drive._on_frame(msg)
+
+        def stop(self) -> None:
+            """Nothing to release."""
+
+    def attach(self, drive: SimDrive) -> None:
+        with self._lock:
+            if self._closed:
+                raise SimDriveError("the shared simulated bus is closed")
+            if any(d.node_id == drive.node_id for d in self._drives):
+                raise SimDriveError(f"node id {drive.node_id} is already on this bus")
+            self._drives = (*self._drives, drive)
+
+    def detach(self, drive: SimDrive) -> None:
+        with self._lock:
+            self._drives = tuple(d for d in self._drives if d is not drive)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._drives = ()
+        self._notifier.stop(2.0)
+        self.bus.shutdown()
+
+    def __enter__(self) -> SimBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class SimDrive:
-    """One simulated CiA 402 servo drive (modes PP, HM, CSP) on its own python-can bus.
+    """One simulated CiA 402 servo drive (modes PP, HM, CSP) on its own python-can bus, or on a
+    :class:`SimBus` shared with the robot's other drives (``bus=``).
 
     The constructor opens the bus, starts receiving and sends the boot-up frame; the drive is
     then PRE-OPERATIONAL and in "Not ready to switch on" until its first :meth:`tick` (run it with
@@ -269,6 +344,8 @@ class SimDrive:
     :param interface: python-can interface name ("virtual", "socketcan", ...).
     :param channel: python-can channel ("vcan0", or any name on "virtual").
     :param bus_kwargs: further python-can ``Bus`` arguments (bitrate, ...).
+    :param bus: a shared :class:`SimBus` to sit on instead (``interface``, ``channel`` and
+        ``bus_kwargs`` are then unused).
     :param eds: object dictionary file (default: the shared :data:`EDS_PATH`).
     :param seed: seed of the encoder noise.
     :param encoder_noise_counts: standard deviation of the encoder noise (counts), 0 = none.
@@ -286,6 +363,7 @@ class SimDrive:
         seed: int = 0,
         encoder_noise_counts: float = 0.0,
         position_counts: float = 0.0,
+        bus: SimBus | None = None,
     ) -> None:
         if not 1 <= node_id <= 127:
             raise SimDriveError(f"node id {node_id!r} is not in 1..127")
@@ -345,6 +423,7 @@ class SimDrive:
         self._hb_consumer_s = 0.0
         self._hb_last_s = 0.0
         self._hb_armed = False
+        self._rx_cobs: frozenset[int] = frozenset()
         self._last_tick_s = time.monotonic()
 
         self._node = canopen.LocalNode(node_id, self._od)
@@ -353,18 +432,28 @@ class SimDrive:
         self._node.nmt = self._nmt_slave
         self._node.add_read_callback(self._sdo_read)
         self._node.add_write_callback(self._sdo_write)
-        bus = can.Bus(interface=interface, channel=channel, **dict(bus_kwargs or {}))
-        self._network = _SimNetwork(bus)
+        self._shared = bus
+        own = bus is None
+        can_bus = (
+            can.Bus(interface=interface, channel=channel, **dict(bus_kwargs or {}))
+            if bus is None
+            else bus.bus
+        )
+        self._network = _SimNetwork(can_bus)
         self._network.on_sent = self._record_sent
         self._network.listeners = [_FrameListener(self._network, self)]
         self._network.add_node(self._node)
         try:
             with self._lock:
-                self._network.connect()
+                if own:
+                    self._network.connect()
+                else:
+                    assert bus is not None
+                    bus.attach(self)
                 self._apply_comm_params(time.monotonic())
                 self._boot(time.monotonic())
         except BaseException:
-            self._network.disconnect()
+            self._disconnect()
             raise
 
     # ------------------------------------------------------------------ lifecycle
@@ -376,7 +465,14 @@ class SimDrive:
                 return
             self._closed = True
         # Outside the lock: the notifier thread may be waiting for it.
-        self._network.disconnect()
+        self._disconnect()
+
+    def _disconnect(self) -> None:
+        if self._shared is None:
+            self._network.disconnect()
+        else:
+            self._shared.detach(self)
+            self._network.bus = None  # the shared bus is the SimBus's to release
 
     def __enter__(self) -> SimDrive:
         return self
@@ -666,6 +762,11 @@ class SimDrive:
                 else:
                     self._tpdos.append(pdo)
         self._rpdo_pending = {n: d for n, d in self._rpdo_pending.items() if n in self._rpdos}
+        # what _dispatch acts on, for a shared bus's receiver (read without the lock)
+        self._rx_cobs = frozenset(
+            {0, self._sync_cob, self._node.sdo.rx_cobid, *self._rpdos}
+            | ({self._hb_master_cob} if self._hb_master_cob is not None else set())
+        )
 
     def _build_pdo(self, number: int, comm: int, mapping: int, is_rx: bool) -> _Pdo | None:
         cob = self._int(comm, 1)

@@ -11,7 +11,7 @@ from collections.abc import Mapping, Sequence
 from types import FrameType
 from typing import Any
 
-from simulators.cia402.drive import SimDrive, SimDriveError, SimDriveRunner
+from simulators.cia402.drive import SimBus, SimDrive, SimDriveError, SimDriveRunner
 
 logger = logging.getLogger(__name__)
 
@@ -27,7 +27,7 @@ def run_drives(
     encoder_noise_counts: float = 0.0,
     stop_event: threading.Event | None = None,
 ) -> None:
-    """Run one simulated drive per node id (each on its own bus) until stopped.
+    """Run one simulated drive per node id (all on one shared :class:`SimBus`) until stopped.
 
     Blocks until SIGINT or SIGTERM (handlers installed only when called from the main thread)
     or until ``stop_event`` is set. Drive ``k`` uses seed ``seed + k``.
@@ -48,13 +48,14 @@ def run_drives(
             previous[signum] = signal.signal(signum, _on_signal)
     try:
         with contextlib.ExitStack() as stack:
+            bus = stack.enter_context(
+                SimBus(interface=interface, channel=channel, bus_kwargs=bus_kwargs)
+            )
             drives = [
                 stack.enter_context(
                     SimDrive(
                         node_id,
-                        interface=interface,
-                        channel=channel,
-                        bus_kwargs=bus_kwargs,
+                        bus=bus,
                         seed=seed + k,
                         encoder_noise_counts=encoder_noise_counts,
                     )
