@@ -376,6 +376,131 @@ class HandEyeSettings(Strict):
         return self
 
 
+class NeedleGuideCadSettings(Strict):
+    """The needle guide bracket's CAD and the calibration stylet (Kim 2013 III-B), in the probe
+    frame P: what the needle-guide calibration is checked against (``[guidance.gates.needle]``)."""
+
+    direction_in_P: tuple[float, float, float] = (0.25, 0.0, 1.0)
+    """The guide direction g (any length): ~14° off the probe axis, in the image plane."""
+    point_in_P_mm: tuple[float, float, float] = (35.0, 0.0, 45.0)
+    """The point q of the fully inserted calibration needle (``needle_length_mm``)."""
+    needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0)] = 200.0
+    """The calibration needle the CAD point is for (18 Ga × 200 mm trocar)."""
+    stylet_length_mm: Annotated[float, Field(gt=0.0, le=200.0)] = 25.0
+    """The implanted stylet segment's length ℓ_s (a known constant of the method)."""
+
+    @model_validator(mode="after")
+    def _direction(self) -> NeedleGuideCadSettings:
+        if math.sqrt(sum(a * a for a in self.direction_in_P)) < 1e-6:
+            raise ValueError(f"direction_in_P {self.direction_in_P} must be non-zero")
+        return self
+
+
+class NeedleGateSettings(Strict):
+    """Bounds of the needle-guide calibration (calib.gates.needle): a result outside them is
+    refused, or stored without being activated with ``--accept-out-of-bounds``."""
+
+    stylet_cut_tolerance_mm: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
+    """How far the cut stylet may be from ``stylet_length_mm``."""
+    end_tolerance_voxels: Annotated[float, Field(ge=0.0, le=20.0)] = 2.0
+    """Each end of the fitted segment within this many voxels of the scan: the length window is
+    ℓ_s ± (cut + 2 × this × voxel size), ± 2.5 mm at 0.5 mm voxels."""
+    min_voxels_per_length: Annotated[float, Field(ge=0.0, le=100.0)] = 2.0
+    """The stylet's bright component has at least this × ℓ_s / voxel size voxels."""
+    min_inlier_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.7
+    """Fraction of the bright component's voxels on one straight line (RANSAC inliers)."""
+    cone_half_angle_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 5.0
+    """g within this angle of the CAD direction."""
+    q_radial_tolerance_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0
+    """q within this distance of the CAD guide line."""
+    q_axial_tolerance_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 5.0
+    """q within this distance, along the guide, of the CAD point (moved by the needle length)."""
+    max_residual_rms_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.3
+    """RMS distance of the stylet's voxels to the fitted axis."""
+    stylet_view_window: tuple[float, float] = (0.6, 1.4)
+    """The frame at the start pose must show a bright straight echo this long (× ℓ_s)."""
+
+    @model_validator(mode="after")
+    def _window(self) -> NeedleGateSettings:
+        lo, hi = self.stylet_view_window
+        if not 0.0 < lo < 1.0 < hi:
+            raise ValueError(f"stylet_view_window must be (lo, hi) with 0 < lo < 1 < hi, got "
+                             f"{(lo, hi)}")
+        return self
+
+
+class ProbeGateSettings(Strict):
+    """Bounds of the probe calibration (calib.gates.probe), against ``[guidance.probe_cad]``."""
+
+    max_residual_rms_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.3
+    max_rotation_std_deg: Annotated[float, Field(gt=0.0, le=10.0)] = 0.25
+    max_offset_std_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
+    max_isocenter_std_px: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0
+    max_rotation_from_cad_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 8.0
+    max_offset_from_cad_mm: Annotated[float, Field(gt=0.0, le=200.0)] = 5.0
+    max_isocenter_from_cad_px: Annotated[float, Field(gt=0.0, le=500.0)] = 15.0
+    max_scale_deviation: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    """Each s_x, s_y within this fraction of the nominal scale of its depth setting."""
+    min_poses_kept: Annotated[int, Field(ge=3, le=200)] = 8
+    """Distinct robot poses left after missed detections and outlier rejection."""
+    min_kept_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.75
+    min_relative_sv: Annotated[float, Field(gt=0.0, lt=1.0)] = 1e-3
+    """σ_min/σ_max of the column-scaled Jacobian: every refined parameter observable."""
+
+
+class HandEyeGateSettings(Strict):
+    """Bounds of the hand-eye calibration (calib.gates.handeye), against
+    ``[guidance.handeye]``'s nominal pose and the scanner's nominal scales."""
+
+    max_residual_rms_px: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
+    max_fit_error_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.5
+    max_validation_rms_px: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
+    max_validation_error_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.5
+    max_position_std_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
+    """σ of ᴾd_PO0, the robot base's origin ~0.5 m away: an angle's σ times that lever."""
+    max_angle_std_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 0.5
+    max_scale_std_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
+    max_position_from_nominal_mm: Annotated[float, Field(gt=0.0, le=1000.0)] = 20.0
+    max_rotation_from_nominal_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 10.0
+    max_scale_deviation: Annotated[float, Field(gt=0.0, le=1.0)] = 0.10
+    min_fit_poses: Annotated[int, Field(ge=4, le=200)] = 12
+    min_fit_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.75
+    min_validation_poses: Annotated[int, Field(ge=0, le=100)] = 3
+    max_condition_number: Annotated[float, Field(gt=1.0)] = 1e4
+
+
+class GateSettings(Strict):
+    """Plausibility gates checked before a calibration is stored (README "Quality gates")."""
+
+    needle: NeedleGateSettings = NeedleGateSettings()
+    probe: ProbeGateSettings = ProbeGateSettings()
+    handeye: HandEyeGateSettings = HandEyeGateSettings()
+
+
+class ValidationTolerances(Strict):
+    """PASS/FAIL of ``trusbot validate``: Kim 2013's figures (V-A..C) with a margin. Accuracy
+    is the mean error (its absolute value for the string grid), precision the sample std."""
+
+    grid_angle_accuracy_deg: Annotated[float, Field(gt=0.0)] = 0.5
+    """Paper 0.08°."""
+    grid_angle_precision_deg: Annotated[float, Field(gt=0.0)] = 0.7
+    """Paper 0.46°."""
+    grid_distance_accuracy_mm: Annotated[float, Field(gt=0.0)] = 0.5
+    """Paper 0.06 mm."""
+    grid_distance_precision_mm: Annotated[float, Field(gt=0.0)] = 0.6
+    """Paper 0.40 mm."""
+    reversed_accuracy_mm: Annotated[float, Field(gt=0.0)] = 3.0
+    """Paper 2.36 mm (its marker migration along Z included)."""
+    reversed_precision_mm: Annotated[float, Field(gt=0.0)] = 1.4
+    """Paper 0.94 mm."""
+    direct_accuracy_mm: Annotated[float, Field(gt=0.0)] = 2.5
+    """Paper 1.55 mm."""
+    direct_precision_mm: Annotated[float, Field(gt=0.0)] = 1.0
+    """Paper 0.55 mm."""
+    direct_min_inclusions: Annotated[int, Field(ge=1, le=100)] = 5
+    """Inclusions segmented and ALL of them targeted (the phantom has six)."""
+
+
 class GuidanceSettings(Strict):
     zenoh: ZenohSettings = ZenohSettings(
         listen=["tcp/127.0.0.1:7448"], connect=["tcp/127.0.0.1:7447"]
@@ -391,6 +516,12 @@ class GuidanceSettings(Strict):
     """Wait after a move before a frame counts (vibration, the state's publish period)."""
     handeye: HandEyeSettings = HandEyeSettings()
     """arm6 systems: the fixed probe and its hand-eye calibration."""
+    needle_guide_cad: NeedleGuideCadSettings = NeedleGuideCadSettings()
+    """TRUS systems: the needle guide bracket's CAD and the calibration stylet."""
+    gates: GateSettings = GateSettings()
+    """The calibrations' plausibility bounds."""
+    validation: ValidationTolerances = ValidationTolerances()
+    """PASS/FAIL tolerances of ``trusbot validate``."""
 
 
 class AccessSettings(Strict):

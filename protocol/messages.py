@@ -263,6 +263,9 @@ class CalibrateProbeRequest(Request):
     max_incidence_deg: Annotated[float, Field(gt=0.0, lt=60.0, allow_inf_nan=False)] = 20.0
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class CalibrateHandEyeRequest(Request):
@@ -276,6 +279,9 @@ class CalibrateHandEyeRequest(Request):
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=10_000)] = 0
     """Offset into the planner's low-discrepancy sequences (another, disjoint pose set)."""
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class CalibrationRequest(Request):
@@ -284,6 +290,8 @@ class CalibrationRequest(Request):
     action: Literal["list", "show", "use"] = "list"
     kind: Literal["probe", "needle", "handeye"] | None = None
     id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    accept_out_of_bounds: bool = False
+    """``use``: activate a calibration stored out of bounds (targeting refuses it anyway)."""
 
 
 class CalibrationReply(Message):
@@ -344,6 +352,9 @@ class CalibrateNeedleRequest(Request):
     needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] = 200.0
     """Length of the needle the stylet segment stands for (for λ, the offset of others)."""
     g_nominal_P: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class TargetRequest(Request):

@@ -3,6 +3,7 @@ service with the simulated probe, and a client session connected to both service
 
 from __future__ import annotations
 
+import time
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -13,12 +14,25 @@ from daemon.config import RobotConfig
 from daemon.guidance.service import GuidanceService
 from daemon.launch import prepare_sim_probe, start_guidance
 from daemon.robot.service import RobotService
-from protocol.client import RobotClient
-from protocol.messages import RobotMode
+from protocol.client import RobotClient, call
+from protocol.keys import Keys
+from protocol.messages import (
+    JobReply,
+    JobRequest,
+    JobsReply,
+    JobState,
+    JobStatus,
+    RobotMode,
+    SimSceneRequest,
+)
 from protocol.zenoh_config import ZenohSettings, open_session
 from simulators.robot_world import SimRobotWorld
 from tests.conftest import free_port
 from tests.robot_rig import make_config, wait_for
+
+TRUTH_GATES = {"what": "test", "passed": True, "failures": [], "checks": [],
+               "note": "the simulator's truth, stored by a test"}
+"""The gate record of a calibration a test stores by hand from the simulator's truth."""
 
 
 def stack_config(channel: str, tmp_path: Path, **overrides: Any) -> RobotConfig:
@@ -55,6 +69,7 @@ class StackRig:
                 open_session(ZenohSettings(connect=endpoints))
             )
             self.robot = RobotClient(self.session, client_id="ws1")
+            self.keys = Keys(self.config.system.name)
             wait_for(lambda: self.robot.state().mode is RobotMode.DISABLED, what="start-up")
         except BaseException:
             self.stack.close()
@@ -69,6 +84,54 @@ class StackRig:
         r = self.robot.home()
         assert r.move_id is not None
         self.robot.wait_motion(r.move_id, timeout_s=20)
+
+    # -- known-good calibrations (the simulator's truth) and jobs, for the guidance tests ----
+    def store_truth_probe(self, depths: tuple[float, ...] = (60.0, 80.0)) -> str:
+        """Store the simulated probe's TRUE calibration as the active one, with a passed gate
+        record (it stands for a checked calibration), so a test measures what comes after."""
+        pm = self.probe_world.probe
+        result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
+                  "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in depths},
+                  "residual_rms_mm": 0.0}
+        return str(self.guidance.store.save("probe", result, {
+            "source": "simulator truth (test)", "gates": TRUTH_GATES}))
+
+    def store_truth_needle(self, probe_id: str) -> str:
+        """Store the simulated world's TRUE needle guide as the active calibration, made with
+        ``probe_id``, with a passed gate record."""
+        w = self.probe_world
+        result = {"g_P": list(map(float, w.true_guide_g_P)),
+                  "q_P_mm": list(map(float, w.true_guide_q_P)), "needle_length_mm": 200.0,
+                  "probe_calibration_id": probe_id}
+        return str(self.guidance.store.save("needle", result, {
+            "source": "simulator truth (test)", "gates": TRUTH_GATES}))
+
+    def start_job(self, name: str, req: Any, client: str = "ws1") -> str:
+        r = call(self.session, self.keys.guidance_cmd(name, client), req, JobReply, 5.0)
+        return str(r.job.progress.job_id)
+
+    def wait_job(self, job_id: str, timeout_s: float = 180.0) -> JobStatus:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = call(self.session, self.keys.guidance_cmd("jobs", "ws1"),
+                      JobRequest(job_id=job_id), JobsReply, 5.0).jobs[0]
+            if st.progress.state is not JobState.RUNNING:
+                return st
+            assert time.monotonic() < deadline, f"job {job_id} still at {st.progress.stage}"
+            time.sleep(0.3)
+
+    def run_job(self, name: str, req: Any, timeout_s: float = 180.0) -> JobStatus:
+        return self.wait_job(self.start_job(name, req), timeout_s)
+
+    def scene(self, name: str) -> None:
+        call(self.session, self.keys.guidance_cmd("sim_scene", "ws1"),
+             SimSceneRequest(scene=name), JobsReply, 5.0)  # type: ignore[arg-type]
+
+    def recover(self) -> None:
+        """After a failed job (which stops the robot): clear the latch and enable again."""
+        if self.robot.state().mode is not RobotMode.ENABLED:
+            self.robot.clear_fault()
+            self.robot.enable()
 
     def close(self) -> None:
         self.stack.close()

@@ -48,11 +48,7 @@ ME = "ws1"  # the rig's robot client: the commander
 
 
 def _true_probe_calibration(rig: StackRig) -> str:
-    pm = rig.probe_world.probe
-    result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
-              "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
-              "residual_rms_mm": 0.0}
-    return rig.guidance.store.save("probe", result, {"source": "simulator truth (test)"})
+    return rig.store_truth_probe()
 
 
 @pytest.fixture
@@ -198,9 +194,7 @@ def test_needle_calibration_then_targeting_reaches_the_target(rig: StackRig) -> 
 
 
 def test_unreachable_target_refused(rig: StackRig) -> None:
-    _true_probe_calibration(rig)
-    rig.guidance.store.save("needle", {"g_P": [0.0, 0.0, 1.0], "q_P_mm": [35.0, 0.0, 45.0],
-                                       "needle_length_mm": 200.0}, {"source": "test"})
+    rig.store_truth_needle(_true_probe_calibration(rig))
     st = _wait(rig, _start(rig, "target", TargetRequest(target_R_mm=[0.0, 0.0, 5000.0])), 20.0)
     assert st.progress.state is JobState.FAILED and st.error is not None
     assert st.error.code.value == "out_of_limits"

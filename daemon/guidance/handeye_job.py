@@ -14,8 +14,10 @@ Plan → move → grab at rest → detect → solve → validate → store → r
 3. solve the 8 parameters of eq. 4 from the fit poses (Gauss-Newton / LM from the nominal
    p_init, :func:`daemon.handeye_files.solve_observations`, the same code as the offline
    ``trusbot calib handeye``), score the validation poses;
-4. move back to the start pose and store the CAL.json content (parameters, σ, covariance, fit
-   and validation errors) versioned and atomically as the active ``handeye`` calibration; the
+4. move back to the start pose, check the result (calib.gates.handeye: the paper's error
+   figures, σ, the nominal pose and scales, poses used) and store the CAL.json content
+   (parameters, σ, covariance, fit and validation errors) versioned and atomically as the
+   active ``handeye`` calibration — or refuse it, nothing stored (daemon.guidance.gates); the
    provenance holds the OBS.json document, so the offline solve reproduces the result.
 
 Cancel (``trusbot cancel`` / Ctrl-C) stops the robot first (the job runner), then the job.
@@ -33,14 +35,17 @@ import numpy as np
 
 from calib.arm6 import Arm6
 from calib.blobs import detect_blob
-from calib.handeye import HandEyeError, HandEyeParams, UnobservableError, plan_poses
+from calib.gates import GateReport, HandEyeFigures, handeye_gates
+from calib.handeye import PARAM_NAMES, HandEyeError, HandEyeParams, UnobservableError, plan_poses
 from calib.transforms import invert_pose, rot_x, rot_y, rot_z, trans
 from daemon.config import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.gates import gate_record, handeye_bounds, store_gated
 from daemon.guidance.jobs import Job, JobContext
 from daemon.guidance.probe_job import nominal_scales
 from daemon.handeye_files import (
+    HandEyeCalibration,
     HandEyeObservations,
     InitialGuess,
     Instrument,
@@ -55,6 +60,7 @@ from protocol.messages import CalibrateHandEyeRequest, RobotMode
 __all__ = [
     "HandEyeCalibrationJob",
     "ScannerControl",
+    "handeye_report",
     "nominal_T_R_I",
     "nominal_params",
     "region_px",
@@ -141,7 +147,7 @@ class HandEyeCalibrationJob:
         robot: RobotClient,
         frames: FrameSource,
         scanner: ScannerControl,
-        save: Callable[[dict[str, Any], dict[str, Any]], str],
+        save: Callable[[dict[str, Any], dict[str, Any], bool], str],
     ) -> None:
         self.config = config
         self.robot = robot
@@ -263,9 +269,31 @@ class HandEyeCalibrationJob:
         }
         cal["provenance"] = {**cal["provenance"], "source": "calibrate_handeye job",
                              "job_id": ctx.job.id}
-        cal_id = self.save(cal, provenance)
-        ctx.progress(1.0, "done", f"stored handeye calibration {cal_id}")
-        return {"calibration_id": cal_id, "calibration": cal, "provenance": provenance}
+        report = handeye_report(self.config, cal, nominal, n_fit, n_val)
+        cal_id, active = store_gated(self.save, "handeye", cal, provenance, report,
+                                     req.accept_out_of_bounds, req.client)
+        ctx.progress(1.0, "done", f"stored handeye calibration {cal_id}"
+                     + ("" if active else " (OUT OF BOUNDS, not active)"))
+        return {"calibration_id": cal_id, "calibration": cal, "provenance": provenance,
+                "active": active, "gates": gate_record(report, None)}
+
+
+def handeye_report(config: RobotConfig, cal: dict[str, Any], nominal: HandEyeParams,
+                   n_fit_planned: int, n_validation_planned: int) -> GateReport:
+    """The gates (calib.gates.handeye) of a CAL.json content ``cal`` solved from the poses of a
+    plan of ``n_fit_planned`` + ``n_validation_planned``, against the ``nominal`` parameters."""
+    model = HandEyeCalibration.model_validate(cal)
+    sd = [model.parameters[n].std for n in PARAM_NAMES]
+    std = [float("nan") if x is None else float(x) for x in sd]
+    v = model.validation
+    figures = HandEyeFigures(
+        residual_rms_px=model.residual_rms_px, fit_max_norm_mm=model.fit.max_norm_mm,
+        validation_rms_px=None if v is None else v.rms_px,
+        validation_max_norm_mm=None if v is None else v.max_norm_mm,
+        n_fit=model.fit.n, n_fit_planned=n_fit_planned, n_validation=0 if v is None else v.n,
+        n_validation_planned=n_validation_planned, converged=model.converged,
+        condition_number=model.condition_number)
+    return handeye_gates(model.params(), std, nominal, figures, handeye_bounds(config))
 
 
 def start_handeye_job(svc: Any, req: CalibrateHandEyeRequest) -> Job:
@@ -280,7 +308,8 @@ def start_handeye_job(svc: Any, req: CalibrateHandEyeRequest) -> Job:
     job = HandEyeCalibrationJob(
         config, svc.robot.acting_for(req.client), svc.frames,
         ScannerControl(config, svc.sim_world),
-        lambda result, prov: str(svc.store.save("handeye", result, prov)))
+        lambda result, prov, active: str(svc.store.save("handeye", result, prov,
+                                                        activate=active)))
     started: Job = svc.jobs.start("calibrate_handeye", lambda ctx: job.run(ctx, req),
                                   req.client)
     return started

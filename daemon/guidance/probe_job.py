@@ -1,6 +1,8 @@
 """The ``calibrate_probe`` job: plan robot poses, move through them, grab a frame at each (two
 depth settings where the isocenter needs them), detect the plane's line, solve (paper II-C..E
-then the joint refinement of ``calib.probe``) and store the result as the active calibration.
+then the joint refinement of ``calib.probe``), check the result against the probe's CAD and
+the configured bounds (calib.gates.probe) and store it as the active calibration — or refuse
+it, nothing stored (daemon.guidance.gates).
 
 Also the offline path: an observation file (OBS.json, :class:`ProbeObservations`) solved the
 same way (``trusbot calib probe OBS.json --out CAL.json``).
@@ -17,6 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from calib.gates import probe_gates
 from calib.kinematics import JointLimits, TrusKinematics
 from calib.lines import detect_line
 from calib.probe import (
@@ -28,10 +31,12 @@ from calib.probe import (
     plan_poses,
     scales_from_scale_bars,
 )
+from calib.probe.model import pose_groups
 from calib.scale import detect_scale
 from daemon.config import ProbeCadSettings, RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.gates import gate_record, probe_bounds, store_gated
 from daemon.guidance.jobs import JobContext
 from protocol.client import RobotClient
 from protocol.errors import (
@@ -130,7 +135,7 @@ class ProbeCalibrationJob:
         kinematics: TrusKinematics,
         set_depth: Callable[[float], bool],
         current_depth: Callable[[], float],
-        save: Callable[[dict[str, Any], dict[str, Any]], str],
+        save: Callable[[dict[str, Any], dict[str, Any], bool], str],
     ) -> None:
         self.config = config
         self.robot = robot
@@ -194,7 +199,10 @@ class ProbeCalibrationJob:
         det = detect_line(f.image)
         if det is None:
             raise WrongStateError(
-                "no plane line in view at the start pose: place the plane rig under the probe"
+                "calibrate_probe needs the plane rig in view: no plane line in the frame at the "
+                "start pose; place the plane rig under the probe, facing it (on the simulator: "
+                "`trusbot sim scene plane`); nothing was moved or stored",
+                {"field": "scene", "needs": "plane"},
             )
         T_R_P = np.asarray(f.info.T_R_P)
         u, v = det.point_px
@@ -276,6 +284,15 @@ class ProbeCalibrationJob:
                     self.set_depth(depth)
                     t_rest = time.monotonic()
         ctx.progress(0.92, "solve", f"{len(obs)} lines from {n} poses ({len(missed)} missed)")
+        seen = len(pose_groups(obs))
+        if seen < 3:
+            self._move(ctx, q_start, req.speed_scale)
+            raise WrongStateError(
+                f"calibrate_probe: only {seen} of {n} planned poses showed a line: is the plane "
+                "rig in the tank, facing the probe? (on the simulator: `trusbot sim scene "
+                "plane`); no calibration stored",
+                {"field": "scene", "needs": "plane", "poses_with_a_line": seen},
+            )
         try:
             cal = calibrate_probe(
                 obs, scales, T_cad[:3, :3], None if second is not None else cad.isocenter_px
@@ -305,8 +322,13 @@ class ProbeCalibrationJob:
         obs_doc = observations_document(obs, scales, cad, O_known=None if second is not None
                                         else cad.isocenter_px)
         provenance["observations"] = obs_doc  # OBS.json: `trusbot calib probe` reproduces it
-        cal_id = self.save(result, provenance)
-        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance}
+        report = probe_gates(cal, obs, n, T_cad, cad.isocenter_px,
+                             {D: nominal_scales(cad, D) for D in scales},
+                             probe_bounds(self.config))
+        cal_id, active = store_gated(self.save, "probe", result, provenance, report,
+                                     req.accept_out_of_bounds, req.client)
+        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance,
+                "active": active, "gates": gate_record(report, None)}
 
 
 def observations_document(obs: Sequence[LineObservation], scales: dict[float, Scales],

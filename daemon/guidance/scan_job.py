@@ -4,21 +4,28 @@
   axis); at each step a frame acquired at rest is pasted into a live reconstruction in R with
   the ACTIVE probe calibration; the volume is saved as NRRD (also what was acquired when the job
   is cancelled or fails mid-way), recording which calibration made it.
-* ``calibrate_needle``: a rotary scan of the implanted stylet, the stylet fitted in the volume,
-  the guide (g, q) expressed in P and stored with the probe calibration it used (III-B).
-* ``target``: the inverse kinematics that puts the guide's line through a target in R, then the
-  move; the robot refuses it while the needle-inserted interlock is set.
+* ``calibrate_needle``: the frame at the start pose must show the implanted stylet (a bright
+  straight echo ~ℓ_s long, calib.gates.scene), then a rotary scan of it, the stylet fitted in
+  the volume, the guide (g, q) expressed in P, checked against the stylet and the bracket's CAD
+  (calib.gates.needle) and stored with the probe calibration it used (III-B) — refused, nothing
+  stored, when a check fails (daemon.guidance.gates).
+* ``target``: only with a needle calibration made with the active probe calibration, both in
+  bounds and no newer probe calibration (calib.gates.chain); the inverse kinematics that puts
+  the guide's line through a target in R, then the move; the robot refuses it while the
+  needle-inserted interlock is set.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from calib.gates import GateReport, StyletView, needle_guide_gates, stylet_in_view
 from calib.kinematics import JointLimitError, JointLimits, TrusKinematics
 from calib.needle import NeedleGuideCalibration, NeedleSegmentationError, calibrate_needle_guide
 from calib.reconstruct import Reconstructor, SliceCalibration, grid_for_sweep, sector_mask
@@ -26,6 +33,13 @@ from calib.targeting import UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.gates import (
+    gate_record,
+    needle_bounds,
+    require_targeting_chain,
+    store_gated,
+    voxel_size_mm,
+)
 from daemon.guidance.jobs import JobCancelledError, JobContext
 from daemon.guidance.store import CalibrationStore
 from drivers.volume_io import read_volume, write_volume
@@ -198,9 +212,25 @@ class GuidanceJobs:
     last_volume: Any = None
 
     # ------------------------------------------------------------------ needle guide
+    def stylet_view(self, image: np.ndarray) -> StyletView:
+        """Does this frame show the implanted stylet (calib.gates.scene)? Measured with the
+        active probe calibration's scales, inside its image sector."""
+        cal = slice_calibration(self.store, self.current_depth(), image.shape[:2])
+        cad, g = self.config.guidance.needle_guide_cad, self.config.guidance.gates.needle
+        return stylet_in_view(image, cal.sx_mm_per_px, cal.sy_mm_per_px, cal.mask,
+                              cad.stylet_length_mm, g.stylet_view_window)
+
     def calibrate_needle(self, ctx: JobContext, req: CalibrateNeedleRequest) -> dict[str, Any]:
         q0 = self._require_ready("calibrate_needle")
         T_insert = self.kin.fk(np.asarray(q0))
+        ctx.progress(0.0, "look", "is the implanted stylet in view?")
+        view = self.stylet_view(self._frame_at_rest(ctx, time.monotonic()).image)
+        if not view.check.ok and not req.accept_out_of_bounds:
+            raise WrongStateError(
+                "calibrate_needle needs the stylet implanted through the guide at this pose, "
+                f"in view: the frame shows {view.seen} ({view.check.line()}). Implant it "
+                "(on the simulator: `trusbot sim scene stylet`); nothing was moved or stored",
+                {"field": "scene", "needs": "stylet", "seen_mm": view.check.value})
         rz = math.degrees(q0[2])
         scan_req = ScanRequest(kind="rotary", start=rz - req.sweep_deg, stop=rz + req.sweep_deg,
                                step=req.step_deg, spacing_mm=req.spacing_mm)
@@ -210,16 +240,24 @@ class GuidanceJobs:
         # background statistics of the stylet threshold must be taken from
         vol = self.last_volume if self.last_volume is not None else read_volume(scan["path"])
         try:
-            guide, _fit = calibrate_needle_guide(vol, T_insert, req.g_nominal_P,
+            guide, fit = calibrate_needle_guide(vol, T_insert, req.g_nominal_P,
                                                 needle_length_mm=req.needle_length_mm)
         except NeedleSegmentationError as exc:
-            raise WrongStateError(f"no stylet found in the scan: {exc}") from None
+            raise WrongStateError(f"no stylet found in the scan: {exc}; is the stylet "
+                                  "implanted and in view?", {"field": "scene"}) from None
+        report = GateReport.of("needle guide", [view.check]).merged(needle_guide_gates(
+            fit, guide, voxel_size_mm(vol.spacing_mm), needle_bounds(self.config)))
         result = guide.to_dict()
         result["probe_calibration_id"] = scan["probe_calibration_id"]
+        result["stylet_voxels"] = fit.n_voxels
+        result["stylet_inlier_fraction"] = fit.inlier_fraction
         provenance = {"source": "calibrate_needle job", "job_id": ctx.job.id, "scan": scan,
                       "T_R_P_insert": T_insert.tolist(), "request": req.model_dump()}
-        cal_id = self.store.save("needle", result, provenance)
-        return {"calibration_id": cal_id, "calibration": result, "scan": scan["path"]}
+        cal_id, active = store_gated(
+            lambda r, p, a: self.store.save("needle", r, p, activate=a), "needle", result,
+            provenance, report, req.accept_out_of_bounds, req.client)
+        return {"calibration_id": cal_id, "calibration": result, "scan": scan["path"],
+                "active": active, "gates": gate_record(report, None)}
 
     # ------------------------------------------------------------------ targeting
     def active_guide(self) -> tuple[NeedleGuideCalibration, str]:
@@ -252,6 +290,7 @@ class GuidanceJobs:
         return np.asarray(vol.voxel_to_R(ijk), dtype=np.float64).reshape(3)
 
     def target(self, ctx: JobContext, req: TargetRequest) -> dict[str, Any]:
+        require_targeting_chain(self.store, "target")
         st = self.robot.state()
         q0 = [j.position for j in st.joints]
         p = self.target_point(req)

@@ -19,6 +19,7 @@ from zenoh import ext as zext
 
 from daemon.config import RobotConfig
 from daemon.guidance.frames import FrameSource, png_bytes
+from daemon.guidance.gates import require_activatable, require_targeting_chain
 from daemon.guidance.handeye_job import start_handeye_job
 from daemon.guidance.jobs import Job, JobRunner
 from daemon.guidance.probe_job import ProbeCalibrationJob
@@ -229,7 +230,8 @@ class GuidanceService:
                 self.kinematics,
                 self.set_depth,
                 self.current_depth,
-                lambda result, prov: self.store.save("probe", result, prov),
+                lambda result, prov, active: self.store.save("probe", result, prov,
+                                                             activate=active),
             )
             started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r), r.client)
             return JobReply(job=started.status())
@@ -266,6 +268,7 @@ class GuidanceService:
             if r.action == "use":
                 if r.id is None:
                     raise InvalidArgumentError("field 'id' is required for use", {"field": "id"})
+                require_activatable(self.store, r.kind, r.id, r.accept_out_of_bounds)
                 self.store.use(r.kind, r.id)
             return CalibrationReply(
                 calibration=self.store.load(r.kind, r.id), active=self.store.active_ids()
@@ -294,6 +297,7 @@ class GuidanceService:
             gj = scan_jobs("target", r.client)
             gj.target_point(r)  # bad targets are refused here, with the field named
             gj.active_guide()
+            require_targeting_chain(self.store, "target")
             job = self.jobs.start("target", lambda ctx: gj.target(ctx, r), r.client)
             return JobReply(job=job.status())
 
@@ -304,6 +308,7 @@ class GuidanceService:
             gj = scan_jobs("validate", r.client)
             slice_calibration(self.store, self.current_depth())
             gj.active_guide()
+            require_targeting_chain(self.store, "validate")
             world = self.sim_world
             started = self.jobs.start(
                 "validate", lambda ctx: run_validation(ctx, gj, self.store, world, r), r.client)
