@@ -125,6 +125,10 @@ def test_validation_on_the_simulator_writes_a_sane_report(rig: StackRig, tmp_pat
     assert probe_id in md and needle_id in md and "| Accuracy |" in md
     rep = json.loads((report_dir / "report.json").read_text())
     assert "interrupted" not in rep, rep["interrupted"]
+    # the verdict against the paper's figures with a margin ([guidance.validation])
+    assert rep["verdict"]["overall"] == "PASS", rep["verdict"]
+    assert res["verdict"] == rep["verdict"] and "## Verdict: **PASS**" in md
+    assert set(rep["verdict"]["experiments"]) == {"string_grid", "reversed", "direct"}
     ex = rep["experiments"]
 
     g = ex["string_grid"]

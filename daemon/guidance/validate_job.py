@@ -54,10 +54,16 @@ Experiments
     is compared with the TRUE inclusion centre (the paper's CT measurement). Also reported: the
     segmentation error (centroid − truth) and the aiming error (tip − centroid).
 
+Verdict: each experiment PASSes when its accuracy and precision are within the tolerances of
+``[guidance.validation]`` (the paper's figures with a margin; direct targeting also needs the
+inclusions segmented and every one of them reached) and FAILs otherwise, or when it did not
+complete; the validation passes when every experiment asked for does (:func:`verdict`).
+
 Report (``req.report_dir``, each file written atomically; a rerun replaces them):
-``report.md`` (tables, calibrations used), ``report.json`` (every number), PNG plots drawn with
-OpenCV (``string_grid_angles.png``, ``string_grid_distances.png``, ``string_grid_mip.png``,
-``reversed_targeting.png``, ``direct_targeting.png``, ``gelatin_mip.png``).
+``report.md`` (the verdict, tables, calibrations used), ``report.json`` (every number), PNG
+plots drawn with OpenCV (``string_grid_angles.png``, ``string_grid_distances.png``,
+``string_grid_mip.png``, ``reversed_targeting.png``, ``direct_targeting.png``,
+``gelatin_mip.png``).
 
 Units: mm and radians inside; degrees in the report where it says so.
 """
@@ -81,6 +87,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from calib.gates import Check
 from calib.reconstruct import Reconstructor, Volume
 from calib.validation import (
     TABLE_I,
@@ -93,6 +100,7 @@ from calib.validation import (
     string_grid_validation,
     targeting_table,
 )
+from daemon.config import ValidationTolerances
 from daemon.guidance.jobs import JobContext
 from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
 from daemon.guidance.store import CalibrationStore
@@ -229,6 +237,7 @@ def run_validation(
         raise
     finally:
         report["duration_s"] = time.monotonic() - t_start
+        report["verdict"] = verdict(report["experiments"], wanted, gj.config.guidance.validation)
         files["report.md"] = str(out_dir / "report.md")
         files["report.json"] = str(out_dir / "report.json")
         report["files"] = dict(files)
@@ -241,8 +250,79 @@ def run_validation(
         "files": files,
         "calibrations": cal,
         "summary": _summary(report),
+        "verdict": report["verdict"],
         "duration_s": report["duration_s"],
     }
+
+
+# --------------------------------------------------------------------------- verdict
+def _experiment_checks(name: str, e: dict[str, Any], tol: ValidationTolerances) -> list[Check]:
+    """The PASS criteria of one experiment's results ``e`` (Kim 2013 V-A..C with a margin)."""
+    if name == "string_grid":
+        if not e.get("ok"):
+            return []
+        a, d = e["angle_stats_deg"], e["distance_stats_mm"]
+        pa, pd = PAPER["string_grid_angle_deg"], PAPER["string_grid_distance_mm"]
+        return [
+            Check("angle_accuracy_deg", "string-pair angle accuracy |mean|", abs(a["accuracy"]),
+                  None, tol.grid_angle_accuracy_deg, "deg", f"paper {pa[0]}°"),
+            Check("angle_precision_deg", "string-pair angle precision (std)", a["precision"],
+                  None, tol.grid_angle_precision_deg, "deg", f"paper {pa[1]}°"),
+            Check("distance_accuracy_mm", "intersection distance accuracy |mean|",
+                  abs(d["accuracy"]), None, tol.grid_distance_accuracy_mm, "mm",
+                  f"paper {pd[0]} mm"),
+            Check("distance_precision_mm", "intersection distance precision (std)",
+                  d["precision"], None, tol.grid_distance_precision_mm, "mm",
+                  f"paper {pd[1]} mm"),
+        ]
+    if "table" not in e:
+        return []
+    t = e["table"]
+    if name == "reversed":
+        p = PAPER["reversed_norm_mm"]
+        return [
+            Check("accuracy_mm", "reversed targeting accuracy (mean |R_p − R_q|)",
+                  t["accuracy"][3], None, tol.reversed_accuracy_mm, "mm", f"paper {p[0]} mm"),
+            Check("precision_mm", "reversed targeting precision (std)", t["precision"][3], None,
+                  tol.reversed_precision_mm, "mm", f"paper {p[1]} mm"),
+        ]
+    p = PAPER["direct_norm_mm"]
+    return [
+        Check("accuracy_mm", "direct targeting accuracy (mean error)", t["accuracy"][3], None,
+              tol.direct_accuracy_mm, "mm", f"paper {p[0]} mm"),
+        Check("precision_mm", "direct targeting precision (std)", t["precision"][3], None,
+              tol.direct_precision_mm, "mm", f"paper {p[1]} mm"),
+        Check("inclusions_segmented", "inclusions segmented", float(e["n_segmented"]),
+              float(tol.direct_min_inclusions), None, "",
+              f"of {e['n_inclusions_true']} in the phantom"),
+        Check("inclusions_not_targeted", "segmented inclusions not targeted (unreachable)",
+              float(e["n_segmented"] - e["n_targeted"]), None, 0.0, "",
+              "every inclusion found must be reached"),
+    ]
+
+
+def verdict(experiments: dict[str, Any], wanted: Sequence[str],
+            tol: ValidationTolerances) -> dict[str, Any]:
+    """PASS/FAIL of each experiment asked for (``wanted``) against ``tol``: FAIL when one
+    criterion is outside its tolerance, or when the experiment did not complete (its error is
+    the reason); the whole validation passes when every experiment does."""
+    out: dict[str, Any] = {}
+    for name in wanted:
+        e = experiments.get(name)
+        if e is None:
+            out[name] = {"verdict": "FAIL", "failures": ["not run (interrupted)"], "checks": []}
+            continue
+        checks = _experiment_checks(name, e, tol)
+        failures = [c.line() for c in checks if not c.ok]
+        if not checks:
+            failures = [f"incomplete: {e.get('error', 'no result')}"]
+        elif name == "direct" and not e.get("ok"):
+            failures += [f"incomplete: {r['error']}" for r in e.get("targets", [])
+                         if "error" in r][:3]
+        out[name] = {"verdict": "FAIL" if failures else "PASS", "failures": failures,
+                     "checks": [c.to_dict() for c in checks]}
+    passed = bool(out) and all(v["verdict"] == "PASS" for v in out.values())
+    return {"overall": "PASS" if passed else "FAIL", "experiments": out}
 
 
 def _calibrations_used(gj: GuidanceJobs, store: CalibrationStore) -> dict[str, Any]:
@@ -649,6 +729,18 @@ def markdown_report(report: dict[str, Any]) -> str:
     ]
     if "interrupted" in report:
         L += [f"**Interrupted: {report['interrupted']}** (what was done is below)", ""]
+    v = report.get("verdict")
+    if v is not None:
+        L += [f"## Verdict: **{v['overall']}**", "", "| experiment | verdict | why |",
+              "| --- | --- | --- |"]
+        for name, e in v["experiments"].items():
+            why = "; ".join(e["failures"]) or "every criterion within its tolerance"
+            L.append(f"| {name} | **{e['verdict']}** | {why} |")
+        L += ["", "Criteria (tolerance = the paper's figure with a margin, "
+              "`[guidance.validation]`):", ""]
+        for name, e in v["experiments"].items():
+            L += [f"- {name}: {c['line']}" for c in e["checks"]]
+        L.append("")
     ex = report["experiments"]
     g = ex.get("string_grid")
     if g is not None:
@@ -947,4 +1039,5 @@ __all__ = [
     "bar_chart",
     "markdown_report",
     "run_validation",
+    "verdict",
 ]
