@@ -701,6 +701,64 @@ def _rotvec(R: Any) -> Any:
     return Rotation.from_matrix(R).as_rotvec()
 
 
+AcceptOpt = Annotated[bool, typer.Option(
+    "--accept-out-of-bounds",
+    help="Store a result that fails its quality gates anyway, NOT activated (recorded in its "
+         "provenance); default: such a result is refused and nothing is stored.")]
+
+
+class SimScene(StrEnum):
+    plane = "plane"
+    grid = "grid"
+    gelatin = "gelatin"
+    stylet = "stylet"
+    keep = "keep"
+
+
+def _scene_opt(default: str) -> Any:
+    return typer.Option(
+        "--sim-scene",
+        help=f"On the simulator: the phantom placed in front of the probe first, as a lab "
+             f"technician would (default {default}); 'keep' leaves the tank as it is. "
+             "Ignored on a real system.")
+
+
+def place_sim_scene(connect: list[str] | None, system: str, scene: SimScene) -> None:
+    """On the simulator, put ``scene`` in the tank (the workstation does the same before each
+    job); nothing on a real system, whose guidance service has no ``sim_scene``."""
+    from protocol.errors import NotFoundError
+    from protocol.messages import JobsReply, SimSceneRequest
+
+    if scene is SimScene.keep:
+        return
+    try:
+        _guidance_call(connect, system, "sim_scene",
+                       SimSceneRequest(client=CLI_ID, scene=scene.value),  # type: ignore[arg-type]
+                       JobsReply)
+    except NotFoundError:
+        return
+    except TrusbotError as exc:
+        _fail(exc)
+    console.print(f"(simulator: the {scene.value} phantom is placed in front of the probe; "
+                  "--sim-scene keep leaves the tank as it is)")
+
+
+def print_stored(kind: str, res: dict[str, Any]) -> None:
+    """How a calibration job's result was stored: active, or out of bounds and not active."""
+    gates = res.get("gates") or {}
+    if res.get("active", True):
+        n = len(gates.get("checks", []))
+        console.print(f"{kind} calibration {res['calibration_id']} stored and active"
+                      + (f" (all {n} quality gates passed)" if n else ""))
+        return
+    err_console.print(f"[yellow]{kind} calibration {res['calibration_id']} stored OUT OF "
+                      "BOUNDS, NOT active[/yellow] (--accept-out-of-bounds):")
+    for line in gates.get("failures", []):
+        err_console.print(f"  - {line}", markup=False, highlight=False)
+    err_console.print(f"  `trusbot calibration use {kind} {res['calibration_id']} "
+                      "--accept-out-of-bounds` activates it; targeting refuses it even then")
+
+
 @calibrate_app.command("probe")
 def calibrate_probe_cmd(
     poses: Annotated[int, typer.Option("--poses", help="Number of robot poses.")] = 24,
@@ -711,10 +769,13 @@ def calibrate_probe_cmd(
     ] = 80.0,
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits.")] = 1.0,
     no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    accept_out_of_bounds: AcceptOpt = False,
+    sim_scene: Annotated[SimScene, _scene_opt("plane")] = SimScene.plane,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    """Plan poses, move the robot through them, detect the plane, solve and store."""
+    """Plan poses, move the robot through them, detect the plane, solve, check the quality
+    gates and store (refused, nothing stored, when a gate fails)."""
     from protocol.messages import CalibrateProbeRequest, JobReply
 
     req = CalibrateProbeRequest(
@@ -723,7 +784,9 @@ def calibrate_probe_cmd(
         depth_mm=depth,
         second_depth_mm=second_depth or None,
         speed_scale=speed,
+        accept_out_of_bounds=accept_out_of_bounds,
     )
+    place_sim_scene(connect, system, sim_scene)
     try:
         r = _guidance_call(connect, system, "calibrate_probe", req, JobReply)
         job_id = r.job.progress.job_id
@@ -737,6 +800,7 @@ def calibrate_probe_cmd(
     _print_job_end(st)
     assert st.result is not None
     print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
+    print_stored("probe", st.result)
 
 
 def _run_job(connect: list[str] | None, system: str, name: str, request: Any,
@@ -772,6 +836,7 @@ def scan(
     method: Annotated[str, typer.Option(help="nearest or trilinear")] = "nearest",
     name: Annotated[str | None, typer.Option(help="Name of the saved volume.")] = None,
     no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    sim_scene: Annotated[SimScene, _scene_opt("gelatin")] = SimScene.gelatin,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
@@ -780,6 +845,7 @@ def scan(
 
     req = ScanRequest(client=CLI_ID, kind=kind.value, start=start, stop=stop, step=step,
                       spacing_mm=spacing, method=method, name=name)  # type: ignore[arg-type]
+    place_sim_scene(connect, system, sim_scene)
     res = _run_job(connect, system, "scan", req, no_wait)
     if res:
         console.print(f"{res['frames']} frames -> {res['path']} ({res['shape']} voxels of "
@@ -818,20 +884,27 @@ def calibrate_needle_cmd(
     step: Annotated[float, typer.Option(help="Step (deg).")] = 1.0,
     needle_length: Annotated[float, typer.Option(help="Needle length (mm).")] = 200.0,
     no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    accept_out_of_bounds: AcceptOpt = False,
+    sim_scene: Annotated[SimScene, _scene_opt("stylet")] = SimScene.stylet,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    """Scan the implanted stylet segment and calibrate the needle guide (g, q in P)."""
+    """Scan the implanted stylet segment and calibrate the needle guide (g, q in P); the
+    stylet must be in view at the current pose; the result is checked against the stylet's
+    length and the guide bracket's CAD before it is stored."""
     from protocol.messages import CalibrateNeedleRequest
 
     req = CalibrateNeedleRequest(client=CLI_ID, sweep_deg=sweep, step_deg=step,
-                                 needle_length_mm=needle_length)
+                                 needle_length_mm=needle_length,
+                                 accept_out_of_bounds=accept_out_of_bounds)
+    place_sim_scene(connect, system, sim_scene)
     res = _run_job(connect, system, "calibrate_needle", req, no_wait)
     if res:
         c = res["calibration"]
-        console.print(f"needle guide {res['calibration_id']}: g_P {c['g_P']}, q_P {c['q_P_mm']} "
-                      f"mm, stylet {c['stylet_length_mm']:.2f} mm, residual "
-                      f"{c['residual_rms_mm']:.3f} mm")
+        g, q = (", ".join(f"{x:.3f}" for x in c[k]) for k in ("g_P", "q_P_mm"))
+        console.print(f"needle guide {res['calibration_id']}: g_P [{g}], q_P [{q}] mm, stylet "
+                      f"{c['stylet_length_mm']:.2f} mm, residual {c['residual_rms_mm']:.3f} mm")
+        print_stored("needle", res)
 
 
 @calibrate_app.command("handeye")
@@ -845,6 +918,7 @@ def calibrate_handeye_cmd(
     speed: Annotated[float, typer.Option(help="Fraction of the velocity limits.")] = 1.0,
     seed: Annotated[int, typer.Option(help="Another, disjoint pose set.")] = 0,
     no_wait: Annotated[bool, typer.Option("--no-wait")] = False,
+    accept_out_of_bounds: AcceptOpt = False,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
@@ -855,14 +929,15 @@ def calibrate_handeye_cmd(
     from protocol.messages import CalibrateHandEyeRequest
 
     req = CalibrateHandEyeRequest(client=CLI_ID, n_fit=fit, n_validation=validation,
-                                  depth_mm=depth, gain_db=gain, speed_scale=speed, seed=seed)
+                                  depth_mm=depth, gain_db=gain, speed_scale=speed, seed=seed,
+                                  accept_out_of_bounds=accept_out_of_bounds)
     res = _run_job(connect, system, "calibrate_handeye", req, no_wait)
     if res:
-        console.print(f"hand-eye calibration {res['calibration_id']} (active)")
         print_handeye_calibration(HandEyeCalibration.model_validate(res["calibration"]))
+        print_stored("handeye", res)
 
 
-@app.command()
+@app.command(context_settings={"ignore_unknown_options": True})  # X Y Z may be negative
 def target(
     point: Annotated[list[float] | None, typer.Argument(help="X Y Z in R, mm")] = None,
     volume: Annotated[str | None, typer.Option(help="A stored scan's name.")] = None,
@@ -939,6 +1014,22 @@ def validate(
     if res:
         console.print(f"report in {res['report_dir']}: {', '.join(res['files'])}")
         console.print_json(data=res["summary"])
+        if not print_verdict(res.get("verdict") or {}):
+            raise typer.Exit(1)
+
+
+def print_verdict(verdict: dict[str, Any]) -> bool:
+    """The validation's PASS/FAIL per experiment (tolerances: the paper's figures with a
+    margin, ``[guidance.validation]``); True when every experiment passed."""
+    table = Table(title=f"validation: {verdict.get('overall', 'FAIL')}")
+    for col in ("experiment", "verdict", "criteria"):
+        table.add_column(col)
+    for name, e in (verdict.get("experiments") or {}).items():
+        colour = "green" if e["verdict"] == "PASS" else "red"
+        why = e["failures"] or [c["line"] for c in e["checks"]]
+        table.add_row(name, f"[{colour}]{e['verdict']}[/{colour}]", "\n".join(why))
+    console.print(table)
+    return verdict.get("overall") == "PASS"
 
 
 @app.command()
@@ -985,11 +1076,13 @@ def cancel(
 
 
 def _calibration(
-    action: str, kind: str | None, cal_id: str | None, connect: list[str] | None, system: str
+    action: str, kind: str | None, cal_id: str | None, connect: list[str] | None, system: str,
+    accept_out_of_bounds: bool = False,
 ) -> Any:
     from protocol.messages import CalibrationReply, CalibrationRequest
 
-    req = CalibrationRequest(client=CLI_ID, action=action, kind=kind, id=cal_id)  # type: ignore[arg-type]
+    req = CalibrationRequest(client=CLI_ID, action=action, kind=kind, id=cal_id,  # type: ignore[arg-type]
+                             accept_out_of_bounds=accept_out_of_bounds)
     try:
         return _guidance_call(connect, system, "calibration", req, CalibrationReply)
     except TrusbotError as exc:
@@ -1019,6 +1112,17 @@ def calibration_show(
     doc = r.calibration
     if kind == "probe":
         print_probe_calibration(doc["result"], doc["id"])
+        gates = (doc.get("provenance") or {}).get("gates")
+        if gates is None:
+            console.print("quality gates: no record (stored before the gates, or by hand)")
+        else:
+            console.print("quality gates: " + ("passed" if gates["passed"] else "FAILED")
+                          + (" (accepted out of bounds by "
+                             f"{gates.get('accepted_by')})" if gates.get("accepted_out_of_bounds")
+                             else ""))
+            for c in gates.get("checks", []):
+                console.print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['line']}", markup=False,
+                              highlight=False)
     else:
         console.print_json(data=doc)
 
@@ -1027,10 +1131,15 @@ def calibration_show(
 def calibration_use(
     kind: Annotated[str, typer.Argument()],
     cal_id: Annotated[str, typer.Argument()],
+    accept_out_of_bounds: Annotated[bool, typer.Option(
+        "--accept-out-of-bounds",
+        help="Activate a calibration stored out of bounds (targeting still refuses it).")
+    ] = False,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    r = _calibration("use", kind, cal_id, connect, system)
+    """Make a stored calibration the active one (an out-of-bounds one only when asked)."""
+    r = _calibration("use", kind, cal_id, connect, system, accept_out_of_bounds)
     console.print(f"active {kind} calibration: {r.active.get(kind)}")
 
 
@@ -1105,6 +1214,28 @@ def audit_tail(
 
 
 # ------------------------------------------------------------------------- simulators
+@sim_app.command("scene")
+def sim_scene_cmd(
+    scene: Annotated[SimScene, typer.Argument(help="plane, grid, gelatin or stylet.")],
+    connect: ConnectOpt = None,
+    system: SystemOpt = "sim",
+) -> None:
+    """Put a phantom in the simulated tank in front of the probe, as a lab technician would
+    (the stylet is implanted through the needle guide at the probe's current pose)."""
+    from protocol.messages import JobsReply, SimSceneRequest
+
+    if scene is SimScene.keep:
+        err_console.print("error: give plane, grid, gelatin or stylet")
+        raise typer.Exit(2)
+    try:
+        _guidance_call(connect, system, "sim_scene",
+                       SimSceneRequest(client=CLI_ID, scene=scene.value),  # type: ignore[arg-type]
+                       JobsReply)
+    except TrusbotError as exc:
+        _fail(exc)
+    console.print(f"simulator: the {scene.value} phantom is in front of the probe")
+
+
 @sim_app.command("drive")
 def sim_drive(
     node: Annotated[int, typer.Option("--node", min=1, max=127)],
