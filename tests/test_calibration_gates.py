@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -24,6 +25,9 @@ from protocol.messages import (
     CalibrateProbeRequest,
     CalibrationReply,
     CalibrationRequest,
+    JobReply,
+    JobRequest,
+    JobsReply,
     JobState,
     JobStatus,
     RobotMode,
@@ -147,6 +151,27 @@ def test_a_wrong_stylet_length_is_refused(rig: StackRig) -> None:
     assert len(rig.guidance.store.list("needle")) == 1
 
 
+def test_needle_calibration_with_a_probe_calibration_that_no_longer_holds_is_refused(
+    rig: StackRig,
+) -> None:
+    """A corrupted input: the active probe calibration passed its gates when it was made, but
+    the probe has since slid 8 mm in its holder (the scan reconstructs the stylet 8 mm off).
+    The guide's point lands outside the bracket's envelope: refused."""
+    probe_id = rig.store_truth_probe()
+    good = rig.store_truth_needle(probe_id)
+    store = rig.guidance.store
+    doc = store.load("probe", probe_id)
+    T = np.asarray(doc["result"]["T_P_I"])
+    T[0, 3] += 8.0
+    slid = store.save("probe", {**doc["result"], "T_P_I": T.tolist()}, doc["provenance"])
+    rig.scene("stylet")
+    st = rig.run_job("calibrate_needle", CalibrateNeedleRequest())
+    msg = _refused(st, "out_of_limits")
+    assert "distance of ᴾq from the CAD guide line" in msg, msg
+    assert store.active_ids() == {"probe": slid, "needle": good}
+    assert len(store.list("needle")) == 1
+
+
 def test_probe_calibration_with_the_stylet_in_view_is_refused(rig: StackRig) -> None:
     """Wrong phantom for the probe calibration: no plane line at the start pose; refused at
     once naming the phantom, nothing moved, the active calibration unchanged."""
@@ -191,8 +216,6 @@ def test_probe_calibration_with_a_rig_that_moved_is_refused(rig: StackRig) -> No
     slipped = threading.Event()
 
     def slip() -> None:
-        from protocol.messages import JobRequest, JobsReply
-
         while not slipped.is_set():
             p = call(rig.session, rig.keys.guidance_cmd("jobs", "ws1"), JobRequest(job_id=job),
                      JobsReply, 5.0).jobs[0].progress
@@ -213,6 +236,58 @@ def test_probe_calibration_with_a_rig_that_moved_is_refused(rig: StackRig) -> No
     assert "probe calibration refused" in msg and "RMS point-to-plane residual" in msg, msg
     assert [c["id"] for c in rig.guidance.store.list("probe")] == [probe_id]
     assert rig.guidance.store.active_ids()["probe"] == probe_id
+
+
+def test_probe_calibration_that_contradicts_the_cad_is_refused(channel: str,
+                                                               tmp_path: Path) -> None:
+    """What is known contradicts the result: the configured CAD says the image's isocenter is
+    8 mm further along the probe axis and the scanner's display 10 % taller than the probe
+    really has (a wrong holder, a wrong preset). The calibration itself succeeds on the plane;
+    the CAD envelope gates refuse it and name the offset and the scales."""
+    with StackRig(channel, tmp_path, guidance__probe_cad__offset_mm=(10.0, 0.0, 38.0),
+                  guidance__probe_cad__nominal_sy_per_depth=1.0 / 550.0) as rig:
+        rig.enable_home()
+        st = rig.run_job("calibrate_probe", CalibrateProbeRequest(n_poses=10))
+        msg = _refused(st, "out_of_limits")
+        assert "distance of x from the CAD's x_CAD" in msg and "s_y at depth 60 mm" in msg, msg
+        assert rig.guidance.store.list("probe") == []
+
+
+def test_handeye_with_the_probe_knocked_half_way_is_refused(tmp_path: Path) -> None:
+    """A corrupted observation set on the fixed-probe system: the probe is knocked (3 mm, 2°)
+    half way through the poses; no single pose explains both halves, the fit error exceeds the
+    paper's 2 px: refused, nothing stored."""
+    import os
+
+    from calib.transforms import rot_y
+    from protocol.messages import CalibrateHandEyeRequest
+    from simulators.ultrasound.probe import make_pose
+    from tests.arm6_rig import Arm6Rig
+
+    with Arm6Rig(f"gate{os.getpid()}", tmp_path) as rig:
+        rig.enable_home()
+        w = rig.probe_world
+        T0 = w.T_W_P.copy()
+        keys = rig.guidance.keys
+        job = call(rig.session, keys.guidance_cmd("calibrate_handeye", "ws1"),
+                   CalibrateHandEyeRequest(client="ws1"), JobReply, 5.0).job.progress.job_id
+
+        def progress() -> JobStatus:
+            return call(rig.session, keys.guidance_cmd("jobs", "ws1"), JobRequest(job_id=job),
+                        JobsReply, 5.0).jobs[0]
+
+        knocked = False
+        deadline = time.monotonic() + 240.0
+        while (st := progress()).progress.state is JobState.RUNNING:
+            if not knocked and st.progress.stage == "acquire" and st.progress.fraction > 0.4:
+                w.T_W_P = T0 @ make_pose(rot_y(math.radians(2.0)), (3.0, 0.0, 0.0))
+                knocked = True
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        assert knocked
+        msg = _refused(st, "out_of_limits")
+        assert "hand-eye calibration refused" in msg and "fit RMS error" in msg, msg
+        assert rig.guidance.store.list("handeye") == []
 
 
 def test_target_and_validate_refuse_a_mismatched_chain(rig: StackRig) -> None:
