@@ -463,7 +463,9 @@ class HandEyeGateSettings(Strict):
     max_position_from_nominal_mm: Annotated[float, Field(gt=0.0, le=1000.0)] = 20.0
     max_rotation_from_nominal_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 10.0
     max_scale_deviation: Annotated[float, Field(gt=0.0, le=1.0)] = 0.10
-    min_fit_poses: Annotated[int, Field(ge=4, le=200)] = 12
+    min_fit_poses: Annotated[int, Field(ge=4, le=200)] = 6
+    """Fit poses with a blob: 12 equations for the 8 parameters (the paper's third experiment
+    had 9 poses)."""
     min_fit_fraction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.75
     min_validation_poses: Annotated[int, Field(ge=0, le=100)] = 3
     max_condition_number: Annotated[float, Field(gt=1.0)] = 1e4

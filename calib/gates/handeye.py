@@ -53,7 +53,7 @@ class HandEyeBounds:
     max_position_from_nominal_mm: float = 20.0
     max_rotation_from_nominal_deg: float = 10.0
     max_scale_deviation: float = 0.10
-    min_fit_poses: int = 12
+    min_fit_poses: int = 6
     min_fit_fraction: float = 0.75
     min_validation_poses: int = 3
     max_condition_number: float = 1e4
