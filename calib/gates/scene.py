@@ -10,7 +10,8 @@ frame and measures them in mm with the active probe calibration's scales:
 1. smooth (Gaussian, ``sigma_px``), threshold at ``max((median + p99.9) / 2, median + min_rise)``
    of the grey levels inside the image sector (the stylet's and the plane's echoes are the
    brightest structures, far above speckle);
-2. 8-connected components; each one's principal axis in mm (``u`` scaled by ``s_x``, ``v`` by
+2. a morphological closing (``close_px``) bridges the gaps speckle leaves in an echo, then
+   8-connected components; each one's principal axis in mm (``u`` scaled by ``s_x``, ``v`` by
    ``s_y``): length = extent along it, width = 4 σ across it;
 3. elongated components (length ≥ ``min_elongation`` × width) are the candidate segments.
 
@@ -44,8 +45,8 @@ class BrightSegment:
 
 def bright_segments(image: NDArray[np.uint8], sx_mm_per_px: float, sy_mm_per_px: float,
                     mask: NDArray[np.bool_] | None = None, *, sigma_px: float = 1.5,
-                    min_rise: float = 40.0, min_px: int = 10,
-                    min_elongation: float = 4.0) -> list[BrightSegment]:
+                    min_rise: float = 40.0, min_px: int = 10, min_elongation: float = 4.0,
+                    close_px: int = 7) -> list[BrightSegment]:
     """The elongated bright echoes of ``image`` (H, W) uint8, longest first (module docstring).
 
     mask: (H, W) the image sector (None: the whole frame); sx/sy: mm per px.
@@ -61,6 +62,10 @@ def bright_segments(image: NDArray[np.uint8], sx_mm_per_px: float, sy_mm_per_px:
     bg = float(np.median(vals))
     thr = max(0.5 * (bg + float(np.percentile(vals, 99.9))), bg + min_rise)
     bw = ((f > thr) & m).astype(np.uint8)
+    # bridge the gaps speckle leaves in a bright echo (a stylet broken in two is one stylet)
+    closed = cv2.morphologyEx(
+        bw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px)))
+    bw = np.where(m, closed, 0).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(bw, connectivity=8)
     out: list[BrightSegment] = []
     for i in range(1, n):
