@@ -1098,7 +1098,8 @@ def calibration_list(
     r = _calibration("list", kind, None, connect, system)
     for c in r.calibrations:
         mark = "*" if c["active"] else " "
-        console.print(f"{mark} {c['kind']:8s} {c['id']}  {c['summary']}")
+        oob = "  OUT OF BOUNDS" if c.get("in_bounds") is False else ""
+        console.print(f"{mark} {c['kind']:8s} {c['id']}  {c['summary']}{oob}")
 
 
 @calibration_app.command("show")

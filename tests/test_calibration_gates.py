@@ -96,6 +96,8 @@ def test_out_of_bounds_is_stored_only_when_accepted_and_never_used(rig: StackRig
     failed = {c["name"] for c in gates["checks"] if not c["ok"]}
     assert {"stylet_in_view_mm", "stylet_length_mm", "guide_cone_deg"} <= failed, failed
     assert res["calibration"]["stylet_length_mm"] > 40.0  # the plane, as in the issue
+    listed = {c["id"]: c["in_bounds"] for c in _calibration(rig, kind="needle").calibrations}
+    assert listed == {good: True, bad: False}
     with pytest.raises(WrongStateError, match="out of bounds"):
         _calibration(rig, action="use", kind="needle", id=bad)
     assert store.active_ids()["needle"] == good

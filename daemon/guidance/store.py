@@ -86,6 +86,7 @@ class CalibrationStore:
         for k in kinds:
             for p in sorted((self.root / k).glob("*.json")):
                 doc = json.loads(p.read_text())
+                gates = (doc.get("provenance") or {}).get("gates") or {}
                 out.append(
                     {
                         "id": doc["id"],
@@ -93,6 +94,7 @@ class CalibrationStore:
                         "created": doc["created"],
                         "active": active.get(k) == doc["id"],
                         "summary": _summary(k, doc["result"]),
+                        "in_bounds": gates.get("passed"),  # None: no gate record
                     }
                 )
         return out
