@@ -1148,8 +1148,12 @@ def calibration_use(
 def calib_probe_offline(
     obs: Annotated[Path, typer.Argument(help="OBS.json (docs/probe-observations.schema.json)")],
     out: Annotated[Path, typer.Option("--out", help="CAL.json to write (never overwritten).")],
+    accept_out_of_bounds: Annotated[bool, typer.Option(
+        "--accept-out-of-bounds", help="Write CAL.json even when a quality gate fails.")
+    ] = False,
 ) -> None:
-    """Offline probe calibration from recorded observations."""
+    """Offline probe calibration from recorded observations, checked against the default
+    quality gates and the OBS.json's CAD."""
     from pydantic import ValidationError
 
     from daemon.guidance.probe_job import ProbeObservations, solve_observations
@@ -1173,9 +1177,16 @@ def calib_probe_offline(
     except TrusbotError as exc:
         _fail(exc)
         return
-    atomic_write_json(out, cal)
     print_probe_calibration(cal)
-    console.print(f"wrote {out}")
+    gates = cal["gates"]
+    for line in gates["failures"]:
+        err_console.print(f"  - {line}", markup=False, highlight=False)
+    if not gates["passed"] and not accept_out_of_bounds:
+        err_console.print(f"[red]error[/red] out_of_limits: {len(gates['failures'])} quality "
+                          f"gates failed; {out} not written (--accept-out-of-bounds writes it)")
+        raise typer.Exit(1)
+    atomic_write_json(out, cal)
+    console.print(f"wrote {out}" + ("" if gates["passed"] else " (OUT OF BOUNDS)"))
 
 
 audit_app = typer.Typer(help="The robot service's append-only audit log.", no_args_is_help=True)

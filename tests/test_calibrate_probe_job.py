@@ -211,8 +211,33 @@ def test_offline_cli_writes_cal_and_refuses_overwrite(tmp_path: Path) -> None:
     res = runner.invoke(app, ["calib", "probe", str(obs), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "T_P_I" in json.loads(out.read_text())
+    assert json.loads(out.read_text())["gates"]["passed"] is True
     res = runner.invoke(app, ["calib", "probe", str(obs), "--out", str(out)])
     assert res.exit_code == 2 and "never overwritten" in res.output
+
+
+def test_offline_cli_refuses_an_out_of_bounds_result(tmp_path: Path) -> None:
+    """Scales in OBS.json 10 % off the CAD's nominal (a misread scale bar): the quality gates
+    refuse, naming the scales; CAL.json is written only with --accept-out-of-bounds."""
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    doc, _ = _synthetic_obs(ProbeModel())
+    sc = doc["scales_mm_per_px"]
+    assert isinstance(sc, dict)
+    doc["scales_mm_per_px"] = {k: [1.1 * v[0], 1.1 * v[1]] for k, v in sc.items()}
+    obs = tmp_path / "OBS.json"
+    obs.write_text(json.dumps(doc))
+    out = tmp_path / "CAL.json"
+    res = CliRunner().invoke(app, ["calib", "probe", str(obs), "--out", str(out)])
+    text = " ".join(res.output.split())
+    assert res.exit_code == 1 and "s_x at depth 60 mm vs nominal = 10" in text, text
+    assert not out.exists()
+    res = CliRunner().invoke(app, ["calib", "probe", str(obs), "--out", str(out),
+                                   "--accept-out-of-bounds"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text())["gates"]["passed"] is False
 
 
 @pytest.mark.parametrize(

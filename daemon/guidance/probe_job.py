@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from calib.gates import probe_gates
+from calib.gates import ProbeBounds, probe_gates
 from calib.kinematics import JointLimits, TrusKinematics
 from calib.lines import detect_line
 from calib.probe import (
@@ -366,8 +366,10 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         for k, (sx, sy) in doc.scales_mm_per_px.items():
             scales[float(k)] = Scales(sx, sy)
     skipped: list[int] = []
+    poses: set[bytes] = set()
     for i, rec in enumerate(doc.observations):
         T = kin.fk(np.asarray(rec.joints)) if rec.joints is not None else np.asarray(rec.T_R_P)
+        poses.add(np.ascontiguousarray(T, dtype=np.float64).tobytes())
         if rec.line is not None:
             (pu, pv), (du, dv) = rec.line.point_px, rec.line.direction_px
             obs.append(LineObservation(T, (pu, pv), (du, dv), rec.depth_mm))
@@ -406,9 +408,13 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         ) from None
     except ProbeCalibrationError as exc:
         raise InvalidArgumentError(f"calibration failed: {exc}") from None
+    # the default bounds (an OBS.json carries its CAD, not a site's configuration)
+    report = probe_gates(cal, obs, len(poses), cad_T_P_I(doc.cad), doc.cad.isocenter_px,
+                         {D: nominal_scales(doc.cad, D) for D in scales}, ProbeBounds())
     return {
         "format": "trusbot.probe-calibration.v1",
         **cal.to_dict(),
+        "gates": report.to_dict(),
         "provenance": {
             "source": "offline",
             "n_observations": len(doc.observations),
