@@ -7,10 +7,12 @@ offline through the same steps as the guidance jobs (simulated frames, the same 
 solvers, gates and bounds of the embedded configurations): ``N`` seeds of the good case (the
 right phantom, sound data), ``M`` seeds of each wrong scene (another phantom, or none, in the
 tank) and of each corrupted observation set (bent guide bracket, a stylet cut to 17 mm, a
-probe calibration turned 10° or slid 8 mm since, the gelatin moved mid-scan; a homing error of
-2°, frames paired with the previous pose, scale bars read 10 % long, the rig slipping 4 mm
-half way, a loose coupling of 1° per pose; the fixed probe knocked half way, false blobs,
-the scanner's depth not the one assumed). For each: refused or accepted, and why.
+probe calibration turned 10° or slid 8 mm since, the gelatin pushed 3 mm along the needle
+mid-scan; a homing error of 2°, frames paired with the previous pose, scale bars read 10 %
+long, the rig slipping 4 mm half way, a loose coupling of 1° per pose; the fixed probe
+knocked half way, false blobs, the scanner's depth not the one assumed). For each: refused or
+accepted, and why; a bad case accepted is counted as wrongly accepted whatever its error, and
+listed with its errors against the simulator's truth.
 
 Figures per calibration and in total, next to the issue's goals: bad cases tried, refused,
 wrongly accepted (goal 0), good cases tried, wrongly refused (goal 0); per case kind the

@@ -417,7 +417,7 @@ class NeedleGateSettings(Strict):
     """q within this distance, along the guide, of the CAD point (moved by the needle length)."""
     max_residual_rms_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.3
     """RMS distance of the stylet's voxels to the fitted axis."""
-    stylet_view_window: tuple[float, float] = (0.6, 1.4)
+    stylet_view_window: tuple[float, float] = (0.5, 1.5)
     """The frame at the start pose must show a bright straight echo this long (× ℓ_s)."""
 
     @model_validator(mode="after")

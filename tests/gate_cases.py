@@ -170,7 +170,10 @@ def needle_case(case: str, seed: int, config: RobotConfig = TRUS) -> Outcome:
     frames, poses = [], []
     for k, a in enumerate(steps):
         if case == "stylet_moved_mid_scan" and k == len(steps) // 2:
-            w.sim.scene = _stylet_scene(w, 25.0, np.array([0.0, 3.0, 0.0]))
+            # the gelatin pushed 3 mm along the needle half way (the probe pressed on it)
+            T0 = w.T_W_R @ T_ins
+            w.set_true_joints(q_ins)
+            w.sim.scene = _stylet_scene(w, 25.0, 3.0 * (T0[:3, :3] @ w.true_guide_g_P))
         q = q_ins + np.array([0.0, 0.0, math.radians(float(a)), 0.0])
         T = kin.fk(q)
         frames.append(w.sim.render(w.T_W_R @ T, depth_mm=D)[0])
@@ -268,9 +271,10 @@ def probe_case(case: str, seed: int, n_poses: int = 16, config: RobotConfig = TR
                 q_meas = qq + slip
             obs.append(LineObservation.from_detection(kin.fk(q_meas), d, Dk))
         prev = qq
-    if len(pose_groups(obs)) < 3:
+    g, seen = config.guidance.gates.probe, len(pose_groups(obs))
+    if seen < 3 or seen < g.min_poses_kept or seen < g.min_kept_fraction * len(plan.q):
         return _refusal("probe", case, seed, bad,
-                        f"only {len(pose_groups(obs))} of {len(plan.q)} poses showed a line")
+                        f"only {seen} of {len(plan.q)} poses showed a line")
     try:
         cal = calibrate_probe(obs, scales, T_cad[:3, :3], None)
     except ProbeCalibrationError as exc:

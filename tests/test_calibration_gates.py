@@ -131,8 +131,10 @@ def test_stylet_through_a_bent_guide_is_refused(rig: StackRig) -> None:
 
 
 def test_a_wrong_stylet_length_is_refused(rig: StackRig) -> None:
-    """The technician implanted a 17 mm segment (the method's stylet is 25 mm): it is in view
-    (within the start frame's loose window), but the fitted length is outside 25 ± 2.5 mm."""
+    """The technician implanted a 19 mm segment (the method's stylet is 25 mm): it is in view
+    (within the start frame's loose window), but the fitted length is outside 25 ± 2.5 mm.
+    (Speckle can break its echo in the start frame so that it already looks too short there:
+    refused at once then, which is right too.)"""
     from simulators.ultrasound.phantoms import ScatterBox, Scene, Tube
     from simulators.ultrasound.probe import make_pose
 
@@ -142,13 +144,18 @@ def test_a_wrong_stylet_length_is_refused(rig: StackRig) -> None:
     T_W_P = w.true_T_W_P()
     g_W = T_W_P[:3, :3] @ w.true_guide_g_P
     tip = (T_W_P @ np.append(w.true_guide_q_P, 1.0))[:3]
-    p0 = tip - 17.0 * g_W
+    p0 = tip - 19.0 * g_W
     w.sim.scene = Scene([ScatterBox(make_pose(np.eye(3), tuple(p0)), (60.0, 60.0, 60.0), 0.05),
                          Tube(tuple(p0), tuple(tip), 0.42, 1.0, "stylet", "stylet")],
                         attenuation_db_per_mm=0.05)
     st = rig.run_job("calibrate_needle", CalibrateNeedleRequest())
-    msg = _refused(st, "out_of_limits")
-    assert "stylet length ℓ" in msg and "[22.5, 27.5] mm" in msg, msg
+    assert st.error is not None
+    if st.error.code.value == "wrong_state":
+        msg = _refused(st, "wrong_state")
+        assert "only a short bright echo" in msg, msg
+    else:
+        msg = _refused(st, "out_of_limits")
+        assert "stylet length ℓ" in msg and "[22.5, 27.5] mm" in msg, msg
     assert rig.guidance.store.active_ids()["needle"] == good
     assert len(rig.guidance.store.list("needle")) == 1
 

@@ -85,16 +85,17 @@ def test_needle_good_scan_passes(seed: int) -> None:
     assert o.errors["angle_deg"] < 1.5 and o.errors["q_mm"] < 1.0
 
 
-@pytest.mark.parametrize(("case", "reason"), [
-    ("plane", "a bright line 55 mm long"),  # the scene
-    ("gelatin", "short bright echo"),
-    ("bent_guide", "angle of ᴾg from the CAD guide direction"),
-    ("short_stylet", "stylet length ℓ"),
-    ("probe_calibration_offset", "distance of ᴾq from the CAD guide line"),
+@pytest.mark.parametrize(("case", "reasons"), [
+    ("plane", ("a bright line 55 mm long",)),  # the scene
+    ("gelatin", ("short bright echo", "no bright straight echo")),
+    ("bent_guide", ("angle of ᴾg from the CAD guide direction",)),
+    # a 17 mm segment: too short in 3-D, or already in the start frame (speckle shortens it)
+    ("short_stylet", ("stylet length ℓ", "only a short bright echo")),
+    ("probe_calibration_offset", ("distance of ᴾq from the CAD guide line",)),
 ])
-def test_needle_wrong_scene_or_corrupted_is_refused(case: str, reason: str) -> None:
+def test_needle_wrong_scene_or_corrupted_is_refused(case: str, reasons: tuple[str, ...]) -> None:
     o = needle_case(case, 3)
-    assert o.refused and any(reason in r for r in o.reasons), o.reasons
+    assert o.refused and any(x in r for r in o.reasons for x in reasons), o.reasons
 
 
 def test_probe_good_passes_and_a_slipped_rig_is_refused() -> None:

@@ -16,7 +16,7 @@ frame and measures them in mm with the active probe calibration's scales:
 3. elongated components (length ≥ ``min_elongation`` × width) are the candidate segments.
 
 :func:`stylet_in_view` turns the longest one into a :class:`~calib.gates.check.Check` of its
-length against ``[0.6, 1.4] ℓ_s`` (the stylet may leave the thin beam slab at one end) and
+length against ``[0.5, 1.5] ℓ_s`` (the stylet may leave the thin beam slab at one end) and
 says what the frame shows instead.
 """
 
@@ -96,7 +96,7 @@ class StyletView:
 
 def stylet_in_view(image: NDArray[np.uint8], sx_mm_per_px: float, sy_mm_per_px: float,
                    mask: NDArray[np.bool_] | None, stylet_length_mm: float,
-                   window: tuple[float, float] = (0.6, 1.4)) -> StyletView:
+                   window: tuple[float, float] = (0.5, 1.5)) -> StyletView:
     """Whether the frame at the insertion pose shows a segment as long as the stylet."""
     segs = bright_segments(image, sx_mm_per_px, sy_mm_per_px, mask)
     seg = segs[0] if segs else None

@@ -285,12 +285,15 @@ class ProbeCalibrationJob:
                     t_rest = time.monotonic()
         ctx.progress(0.92, "solve", f"{len(obs)} lines from {n} poses ({len(missed)} missed)")
         seen = len(pose_groups(obs))
-        if seen < 3:
+        g = self.config.guidance.gates.probe
+        if seen < 3 or (not req.accept_out_of_bounds
+                        and (seen < g.min_poses_kept or seen < g.min_kept_fraction * n)):
             self._move(ctx, q_start, req.speed_scale)
             raise WrongStateError(
-                f"calibrate_probe: only {seen} of {n} planned poses showed a line: is the plane "
-                "rig in the tank, facing the probe? (on the simulator: `trusbot sim scene "
-                "plane`); no calibration stored",
+                f"calibrate_probe: only {seen} of {n} planned poses showed a line (at least "
+                f"{max(g.min_poses_kept, math.ceil(g.min_kept_fraction * n))} must): is the "
+                "plane rig in the tank, facing the probe? (on the simulator: `trusbot sim "
+                "scene plane`); no calibration stored",
                 {"field": "scene", "needs": "plane", "poses_with_a_line": seen},
             )
         try:
