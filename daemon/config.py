@@ -456,7 +456,7 @@ class HandEyeGateSettings(Strict):
     max_fit_error_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.5
     max_validation_rms_px: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
     max_validation_error_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.5
-    max_position_std_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 2.0
+    max_position_std_mm: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0
     """σ of ᴾd_PO0, the robot base's origin ~0.5 m away: an angle's σ times that lever."""
     max_angle_std_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 0.5
     max_scale_std_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01

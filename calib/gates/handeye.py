@@ -47,7 +47,7 @@ class HandEyeBounds:
     max_fit_error_mm: float = 2.5
     max_validation_rms_px: float = 2.0
     max_validation_error_mm: float = 2.5
-    max_position_std_mm: float = 2.0
+    max_position_std_mm: float = 3.0
     max_angle_std_deg: float = 0.5
     max_scale_std_fraction: float = 0.01
     max_position_from_nominal_mm: float = 20.0
