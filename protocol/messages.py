@@ -270,6 +270,9 @@ class CalibrateProbeRequest(Request):
     water_temperature_c: Annotated[float, Field(ge=0.0, le=60.0,
                                                 allow_inf_nan=False)] | None = None
     """The tank's water temperature (°C), when no speed is given."""
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class CalibrateHandEyeRequest(Request):
@@ -283,6 +286,9 @@ class CalibrateHandEyeRequest(Request):
     speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
     seed: Annotated[int, Field(ge=0, le=10_000)] = 0
     """Offset into the planner's low-discrepancy sequences (another, disjoint pose set)."""
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class CalibrationRequest(Request):
@@ -291,6 +297,8 @@ class CalibrationRequest(Request):
     action: Literal["list", "show", "use"] = "list"
     kind: Literal["probe", "needle", "handeye"] | None = None
     id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    accept_out_of_bounds: bool = False
+    """``use``: activate a calibration stored out of bounds (targeting refuses it anyway)."""
 
 
 class CalibrationReply(Message):
@@ -351,6 +359,9 @@ class CalibrateNeedleRequest(Request):
     needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] = 200.0
     """Length of the needle the stylet segment stands for (for λ, the offset of others)."""
     g_nominal_P: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    accept_out_of_bounds: bool = False
+    """Store a result that fails its plausibility gates anyway (NOT activated; recorded in its
+    provenance). Default: such a result is refused and nothing is stored."""
 
 
 class TargetRequest(Request):

@@ -1,6 +1,8 @@
 """The ``calibrate_probe`` job: plan robot poses, move through them, grab a frame at each (two
 depth settings where the isocenter needs them), detect the plane's line, solve (paper II-C..E
-then the joint refinement of ``calib.probe``) and store the result as the active calibration.
+then the joint refinement of ``calib.probe``), check the result against the probe's CAD and
+the configured bounds (calib.gates.probe) and store it as the active calibration — or refuse
+it, nothing stored (daemon.guidance.gates).
 
 Also the offline path: an observation file (OBS.json, :class:`ProbeObservations`) solved the
 same way (``trusbot calib probe OBS.json --out CAL.json``).
@@ -17,6 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from calib.gates import ProbeBounds, probe_gates
 from calib.kinematics import JointLimits, TrusKinematics
 from calib.lines import LineMiss
 from calib.probe import (
@@ -28,12 +31,14 @@ from calib.probe import (
     plan_poses,
     scales_from_scale_bars,
 )
+from calib.probe.model import pose_groups
 from calib.scale import detect_scale
 from calib.sound_speed import SCANNER_SPEED_OF_SOUND_M_S, depth_scale
 from daemon.config import ProbeCadSettings, ProbeProfileSettings, RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.detection import LineDetector, line_detector, medium_speed_of_sound
 from daemon.guidance.frames import FrameSource, PairedFrame
+from daemon.guidance.gates import gate_record, probe_bounds, store_gated
 from daemon.guidance.jobs import JobContext
 from protocol.client import RobotClient
 from protocol.errors import (
@@ -137,7 +142,7 @@ class ProbeCalibrationJob:
         kinematics: TrusKinematics,
         set_depth: Callable[[float], bool],
         current_depth: Callable[[], float],
-        save: Callable[[dict[str, Any], dict[str, Any]], str],
+        save: Callable[[dict[str, Any], dict[str, Any], bool], str],
     ) -> None:
         self.config = config
         self.robot = robot
@@ -207,9 +212,11 @@ class ProbeCalibrationJob:
         det = found.line
         if det is None:
             raise WrongStateError(
-                "no plane line in view at the start pose: place the plane rig under the probe"
-                f" (the line detector: {found.reason.value if found.reason else 'none'}: "
-                f"{found.message})"
+                "calibrate_probe needs the plane rig in view: no plane line in the frame at the "
+                "start pose; place the plane rig under the probe, facing it (on the simulator: "
+                "`trusbot sim scene plane`); nothing was moved or stored (the line detector: "
+                f"{found.reason.value if found.reason else 'none'}: {found.message})",
+                {"field": "scene", "needs": "plane"},
             )
         T_R_P = np.asarray(f.info.T_R_P)
         u, v = det.point_px
@@ -253,8 +260,7 @@ class ProbeCalibrationJob:
                                       req.speed_of_sound_m_s, req.water_temperature_c)
         k_depth = depth_scale(speed)
         scanner_scales = scales
-        scales = {D: Scales(s.sx_mm_per_px, s.sy_mm_per_px * k_depth) for D, s in
-                  scanner_scales.items()}
+        scales = {D: in_medium(s, k_depth) for D, s in scanner_scales.items()}
         n_R, d = self._prior_plane(ctx, T_cad, scales[float(depth)], cad.isocenter_px, depth)
         ctx.progress(0.03, "plan", "planning poses")
         try:
@@ -304,6 +310,18 @@ class ProbeCalibrationJob:
                     self.set_depth(depth)
                     t_rest = time.monotonic()
         ctx.progress(0.92, "solve", f"{len(obs)} lines from {n} poses ({len(missed)} missed)")
+        seen = len(pose_groups(obs))
+        g = self.config.guidance.gates.probe
+        if seen < 3 or (not req.accept_out_of_bounds
+                        and (seen < g.min_poses_kept or seen < g.min_kept_fraction * n)):
+            self._move(ctx, q_start, req.speed_scale)
+            raise WrongStateError(
+                f"calibrate_probe: only {seen} of {n} planned poses showed a line (at least "
+                f"{max(g.min_poses_kept, math.ceil(g.min_kept_fraction * n))} must): is the "
+                "plane rig in the tank, facing the probe? (on the simulator: `trusbot sim "
+                "scene plane`); no calibration stored",
+                {"field": "scene", "needs": "plane", "poses_with_a_line": seen},
+            )
         try:
             cal = calibrate_probe(
                 obs, scales, T_cad[:3, :3], None if second is not None else cad.isocenter_px
@@ -334,8 +352,19 @@ class ProbeCalibrationJob:
         obs_doc = observations_document(obs, scanner_scales, cad, O_known=None if second
                                         is not None else cad.isocenter_px, speed_m_s=speed)
         provenance["observations"] = obs_doc  # OBS.json: `trusbot calib probe` reproduces it
-        cal_id = self.save(result, provenance)
-        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance}
+        report = probe_gates(cal, obs, n, T_cad, cad.isocenter_px,
+                             {D: in_medium(nominal_scales(cad, D), k_depth) for D in scales},
+                             probe_bounds(self.config))
+        cal_id, active = store_gated(self.save, "probe", result, provenance, report,
+                                     req.accept_out_of_bounds, req.client)
+        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance,
+                "active": active, "gates": gate_record(report, None)}
+
+
+def in_medium(scanner: Scales, k_depth: float) -> Scales:
+    """Scales the scanner draws (at 1540 m/s) as they are in a medium of depth scale
+    ``k_depth`` = c / c0 (calib.sound_speed): the fit's and the gates' scales."""
+    return Scales(scanner.sx_mm_per_px, scanner.sy_mm_per_px * k_depth)
 
 
 def with_scanner_scales(result: dict[str, Any], speed_m_s: float) -> dict[str, Any]:
@@ -390,8 +419,10 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         for k, (sx, sy) in doc.scales_mm_per_px.items():
             scales[float(k)] = Scales(sx, sy)
     skipped: list[int] = []
+    poses: set[bytes] = set()
     for i, rec in enumerate(doc.observations):
         T = kin.fk(np.asarray(rec.joints)) if rec.joints is not None else np.asarray(rec.T_R_P)
+        poses.add(np.ascontiguousarray(T, dtype=np.float64).tobytes())
         if rec.line is not None:
             (pu, pv), (du, dv) = rec.line.point_px, rec.line.direction_px
             obs.append(LineObservation(T, (pu, pv), (du, dv), rec.depth_mm))
@@ -418,7 +449,7 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
     speed = (SCANNER_SPEED_OF_SOUND_M_S if doc.speed_of_sound_m_s is None
              else float(doc.speed_of_sound_m_s))
     k_depth = depth_scale(speed)
-    scales = {D: Scales(s.sx_mm_per_px, s.sy_mm_per_px * k_depth) for D, s in scales.items()}
+    scales = {D: in_medium(s, k_depth) for D, s in scales.items()}
     two_depths = len({o.depth_mm for o in obs}) > 1
     O_px = (
         doc.isocenter_px
@@ -434,9 +465,14 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         ) from None
     except ProbeCalibrationError as exc:
         raise InvalidArgumentError(f"calibration failed: {exc}") from None
+    # the default bounds (an OBS.json carries its CAD, not a site's configuration)
+    report = probe_gates(cal, obs, len(poses), cad_T_P_I(doc.cad), doc.cad.isocenter_px,
+                         {D: in_medium(nominal_scales(doc.cad, D), k_depth) for D in scales},
+                         ProbeBounds())
     return {
         "format": "trusbot.probe-calibration.v1",
         **with_scanner_scales(cal.to_dict(), speed),
+        "gates": report.to_dict(),
         "provenance": {
             "source": "offline",
             "n_observations": len(doc.observations),
