@@ -185,13 +185,15 @@ def workstation(
 
 
 def _run_guarded(fn: Any) -> int:
-    """Start-up failures a user can fix (insecure network config, a drive missing) as one
+    """Start-up failures a user can fix (insecure network config, an endpoint taken) as one
     clear line and exit code 2, not a traceback."""
+    from daemon.endpoints import EndpointTakenError
+    from daemon.launch import ChildStartError
     from daemon.security.check import InsecureConfigError
 
     try:
         return int(fn())
-    except InsecureConfigError as exc:
+    except (InsecureConfigError, EndpointTakenError, ChildStartError) as exc:
         err_console.print(f"error: {exc}")
         return 2
 
@@ -921,7 +923,9 @@ def run_plan_cmd(
 @app.command()
 def validate(
     sim: Annotated[bool, typer.Option("--sim", help="On the simulated world (required).")] = False,
-    report: Annotated[Path, typer.Option("--report", help="Report folder.")] = Path("var/report"),
+    name: Annotated[str | None, typer.Option(
+        "--name", help="The report's name (default: the job id); its files go to "
+                       "<storage_dir>/reports/NAME/ on the guidance computer.")] = None,
     experiment: Annotated[list[str] | None, typer.Option(
         help="string_grid, reversed, direct (repeatable; default all).")] = None,
     connect: ConnectOpt = None,
@@ -933,8 +937,12 @@ def validate(
     if not sim:
         err_console.print("error: validation needs the simulated world's ground truth: --sim")
         raise typer.Exit(2)
-    req = ValidateRequest(client=CLI_ID, report_dir=str(report.resolve()),
-                          experiments=experiment or ["string_grid", "reversed", "direct"])  # type: ignore[arg-type]
+    try:
+        req = ValidateRequest(client=CLI_ID, report=name,
+                              experiments=experiment or ["string_grid", "reversed", "direct"])  # type: ignore[arg-type]
+    except ValueError as exc:
+        err_console.print(f"error: {exc}")
+        raise typer.Exit(2) from None
     res = _run_job(connect, system, "validate", req, False)
     if res:
         console.print(f"report in {res['report_dir']}: {', '.join(res['files'])}")

@@ -269,6 +269,9 @@ class LoopSettings(Strict):
     position_tolerance: Annotated[float, Field(gt=0.0)] = 0.05
     """A move is done when every joint is within this of the goal (deg or mm)."""
     settle_timeout_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.0
+    max_move_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 600.0
+    """A move planned to take longer than this is refused at the door (speed_scale too small
+    for the distance): no one waits for it, and its duration says the request is a mistake."""
 
 
 class AuditSettings(Strict):
@@ -447,6 +450,16 @@ class AccessSettings(Strict):
     a job, which checks that the job's starter is the commander); never become commander."""
 
 
+class SupervisionSettings(Strict):
+    """What ``trusbot up`` does when one of its child processes (guidance, workstation) dies:
+    it always stops the robot and logs the exit status; then it ends with a non-zero code, or,
+    with ``restart``, starts the child again (the robot stays STOPPED until cleared)."""
+
+    restart: bool = False
+    max_restarts: Annotated[int, Field(ge=0, le=100)] = 3
+    """More deaths than this and ``up`` ends anyway."""
+
+
 class RobotConfig(Strict):
     system: SystemSettings = SystemSettings()
     access: AccessSettings = AccessSettings()
@@ -458,6 +471,7 @@ class RobotConfig(Strict):
     audit: AuditSettings = AuditSettings()
     sim: SimSettings = SimSettings()
     guidance: GuidanceSettings = GuidanceSettings()
+    supervision: SupervisionSettings = SupervisionSettings()
     joints: Annotated[list[Joint], Field(min_length=1, max_length=16)]
 
     @model_validator(mode="after")

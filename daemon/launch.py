@@ -4,6 +4,12 @@
 simulated drives join the configured CAN channel (python-can ``virtual`` by default) before the
 robot service starts, as real drives would already be powered on the bus; the simulated probe
 renders what the probe sees at the drives' true positions (``sim/`` keys).
+
+``trusbot up`` owns its children (daemon/supervise.py): the guidance service's process and the
+workstation's die with it, a child's death is logged with its exit status and stops the robot,
+and ``up`` then ends with exit code 3 (or restarts the child, ``[supervision] restart``). Its
+readiness check asks the guidance service for its instance id and accepts only the instance it
+started: a stale service on the same endpoint is named and refused.
 """
 
 from __future__ import annotations
@@ -11,13 +17,34 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import multiprocessing.process
+import os
+import secrets
+import signal
+import sys
+import threading
+import time
 from contextlib import ExitStack
 
 from daemon.config import RobotConfig
+from daemon.endpoints import EndpointTakenError, describe_holder
 from daemon.kinematics import kinematics_from_config
 from daemon.robot.service import RobotService, run_until_signal
+from daemon.supervise import (
+    CHILD_DIED_EXIT,
+    Death,
+    Supervisor,
+    become_child,
+    exit_status,
+    stop_child,
+)
 
 log = logging.getLogger(__name__)
+
+GUIDANCE = "guidance service"
+
+
+class ChildStartError(RuntimeError):
+    """A child service did not come up (it exited, or another instance answers)."""
 
 
 def prepare_sim_probe(config: RobotConfig) -> object:
@@ -44,14 +71,15 @@ def prepare_sim_probe(config: RobotConfig) -> object:
 
 
 def start_guidance(
-    stack: ExitStack, config: RobotConfig, sim: bool, world: object | None = None
+    stack: ExitStack, config: RobotConfig, sim: bool, world: object | None = None,
+    instance: str | None = None,
 ) -> object:
     """Enter a GuidanceService (with the simulated probe when ``sim``) on ``stack``."""
     from daemon.guidance.service import GuidanceService
     from drivers.grabber import open_grabber
 
     if not sim:
-        return stack.enter_context(GuidanceService(config, None))
+        return stack.enter_context(GuidanceService(config, None, instance))
     from simulators.fixed_probe_world import SimFixedProbeWorld
     from simulators.probe_world import SimProbeWorld
 
@@ -59,40 +87,74 @@ def start_guidance(
     assert isinstance(probe, SimProbeWorld | SimFixedProbeWorld)
     stack.callback(probe.close)
     grabber = open_grabber("sim", render=probe.render, fps=config.guidance.grabber.fps)
-    svc = stack.enter_context(GuidanceService(config, grabber))
+    svc = stack.enter_context(GuidanceService(config, grabber, instance))
     assert svc.session is not None
     probe.follow(svc.session, svc.keys)
     svc.sim_world = probe
     return svc
 
 
-def _guidance_process(config_json: str, sim: bool, verbose: bool) -> None:
+def _guidance_process(config_json: str, sim: bool, verbose: bool, parent_pid: int,
+                      instance: str) -> None:
     """Entry point of the guidance service's own process (``trusbot up``)."""
+    become_child(parent_pid)
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s guidance %(name)s: %(message)s",
     )
     config = RobotConfig.model_validate_json(config_json)
-    run_services(config, sim=sim, demo=False, robot=False, guidance=True)
+    with ExitStack() as stack:
+        try:
+            start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None,
+                           instance)
+        except EndpointTakenError as exc:
+            log.error("%s", exc)
+            sys.exit(2)
+        run_until_signal(signal.SIGTERM)
 
 
-def _wait_guidance(config: RobotConfig, timeout_s: float = 60.0) -> None:
-    """Until the guidance service answers (it imports, builds the simulator, grabs a frame)."""
-    import time
+def _start_guidance_child(config: RobotConfig, sim: bool,
+                          verbose: bool) -> tuple[multiprocessing.process.BaseProcess, str]:
+    instance = secrets.token_hex(8)
+    child = multiprocessing.get_context("spawn").Process(
+        target=_guidance_process, name="trusbot-guidance",
+        args=(config.model_dump_json(), sim, verbose, os.getpid(), instance),
+    )
+    child.start()
+    return child, instance
 
+
+def _wait_guidance(config: RobotConfig, instance: str,
+                   child: multiprocessing.process.BaseProcess | None = None,
+                   timeout_s: float = 60.0) -> None:
+    """Until the guidance service ``instance`` answers (it imports, builds the simulator,
+    grabs a frame). Another instance answering, or the child ending, is a ChildStartError."""
     from protocol.client import call
     from protocol.errors import NotFoundError, NotRunningError
     from protocol.keys import Keys
-    from protocol.messages import EmptyRequest, FrameReply
+    from protocol.messages import EmptyRequest, FrameReply, JobRequest, JobsReply
     from protocol.zenoh_config import ZenohSettings, open_session
 
-    settings = ZenohSettings(connect=list(config.guidance.zenoh.listen))
+    endpoints = list(config.guidance.zenoh.listen)
+    settings = ZenohSettings(connect=endpoints)
+    keys = Keys(config.system.name)
     deadline = time.monotonic() + timeout_s
     with open_session(settings) as s:
         while True:
+            if child is not None and not child.is_alive():
+                child.join(timeout=1.0)
+                raise ChildStartError(
+                    f"the {GUIDANCE} (pid {child.pid}) ended during start-up: "
+                    f"{exit_status(child.exitcode)}; {', '.join(endpoints)}: "
+                    f"{describe_holder(endpoints[0]) if endpoints else 'no endpoint'}")
             try:
-                call(s, Keys(config.system.name).guidance_cmd("frame", "launch"), EmptyRequest(),
-                     FrameReply, 2.0)
+                r = call(s, keys.guidance_cmd("jobs", "launch"), JobRequest(), JobsReply, 2.0)
+                if r.instance != instance:
+                    raise ChildStartError(
+                        f"another {GUIDANCE} (instance {r.instance}) answers on "
+                        f"{', '.join(endpoints)}, not the one started (instance {instance}): "
+                        f"{describe_holder(endpoints[0]) if endpoints else ''}")
+                call(s, keys.guidance_cmd("frame", "launch"), EmptyRequest(), FrameReply, 2.0)
                 return
             except (NotRunningError, NotFoundError):
                 if time.monotonic() > deadline:
@@ -100,18 +162,33 @@ def _wait_guidance(config: RobotConfig, timeout_s: float = 60.0) -> None:
                 time.sleep(0.2)
 
 
-def _stop_child(child: multiprocessing.process.BaseProcess) -> None:
-    if child.is_alive():
-        child.terminate()  # SIGTERM: the child closes its sessions and its grabber
-        child.join(timeout=10.0)
-    if child.is_alive():
-        child.kill()
-        child.join(timeout=5.0)
+class _Up:
+    """``trusbot up``'s children and what happens when one dies."""
+
+    def __init__(self, stack: ExitStack, config: RobotConfig, service: RobotService | None):
+        self.config = config
+        self.service = service
+        self.wake = threading.Event()
+        self.signalled = False
+        self.supervisor = Supervisor(self._died)
+        stack.callback(self.supervisor.close)  # runs last: after the children are stopped
+
+    def _died(self, death: Death) -> None:
+        """On the supervisor's thread, at once: stop the robot, wake the main thread."""
+        ctrl = self.service.controller if self.service is not None else None
+        if ctrl is not None:
+            ctrl.stop(f"{death.name} died ({death.status})")
+        self.wake.set()
+
+    def signal_received(self) -> None:
+        self.signalled = True
+        self.wake.set()
 
 
 def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
                  guidance: bool = True, verbose: bool = False) -> int:
-    """Run until a signal (or, with ``demo``, until the demo ends). Returns an exit code.
+    """Run until a signal (or, with ``demo``, until the demo ends). Returns an exit code:
+    :data:`~daemon.supervise.CHILD_DIED_EXIT` when a child process died.
 
     With both services the guidance service runs in a process of its own, as the paper runs
     image guidance on its own computer: its image processing can never stall the control loop
@@ -120,6 +197,7 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
     """
     with ExitStack() as stack:
         world = None
+        service: RobotService | None = None
         if robot:
             if sim:
                 from simulators.robot_world import SimRobotWorld
@@ -129,28 +207,62 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
             if world is not None and service.session is not None:
                 world.publish_truth(service.session, service.keys)
                 stack.callback(world.stop_truth)  # before the service's session closes
-        if guidance and robot:
-            child = multiprocessing.get_context("spawn").Process(
-                target=_guidance_process, name="trusbot-guidance",
-                args=(config.model_dump_json(), sim, verbose),
-            )
-            child.start()
-            stack.callback(_stop_child, child)
-            _wait_guidance(config)
-            log.info("guidance service up in process %s", child.pid)
-        elif guidance:
-            start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None)
-        if sim and robot and guidance and not demo:  # the browser workstation, own process
+        if not (guidance and robot):
+            if guidance:
+                start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None)
+            log.info("running; Ctrl-C to stop")
+            run_until_signal()
+            return 0
+        up = _Up(stack, config, service)
+        children: dict[str, multiprocessing.process.BaseProcess] = {}
+
+        def stop_children() -> None:
+            for name, child in reversed(list(children.items())):
+                up.supervisor.release(name)
+                stop_child(child)
+
+        stack.callback(stop_children)
+
+        def start_guidance_child() -> None:
+            child, instance = _start_guidance_child(config, sim, verbose)
+            children[GUIDANCE] = child
+            _wait_guidance(config, instance, child)
+            up.supervisor.watch(GUIDANCE, child)
+            log.info("%s up in process %s (instance %s)", GUIDANCE, child.pid, instance)
+
+        start_guidance_child()
+        if sim and not demo:  # the browser workstation, own process
             from workstation.launch import start_workstation
 
-            start_workstation(stack, config)
+            start_workstation(stack, config, supervisor=up.supervisor, children=children)
         if demo:
             from client.demo import run_demo
 
-            return run_demo(config)
+            code = run_demo(config)
+            return CHILD_DIED_EXIT if up.supervisor.deaths else code
         log.info("running; Ctrl-C to stop")
-        run_until_signal()
-    return 0
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda _s, _f: up.signal_received())
+        sys.setswitchinterval(0.001)
+        restarts = 0
+        while True:
+            up.wake.wait()
+            up.wake.clear()
+            if up.signalled:
+                return 0
+            deaths = list(up.supervisor.deaths)
+            up.supervisor.deaths.clear()
+            for death in deaths:
+                if (death.name != GUIDANCE or not config.supervision.restart
+                        or restarts >= config.supervision.max_restarts):
+                    log.error("%s died (%s): the robot is stopped; ending `up`", death.name,
+                              death.status)
+                    return CHILD_DIED_EXIT
+                restarts += 1
+                log.warning("%s died (%s): the robot is stopped (clear_fault to go on); "
+                            "restarting it (%d of %d)", death.name, death.status, restarts,
+                            config.supervision.max_restarts)
+                start_guidance_child()
 
 
 def run_robot(config: RobotConfig, sim: bool, demo: bool) -> int:

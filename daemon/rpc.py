@@ -13,6 +13,11 @@ a reply only there). A slow command therefore never delays another one: ``stop``
 lane and is answered while ``home`` is still running. A query whose key is not exactly one
 plain name below the command (a wildcard selector such as ``robot/cmd/*/*``) gets an error
 reply and runs nothing.
+
+Requests are decoded with the service's :class:`~protocol.limits.RequestLimits` (``limits``),
+so each model's configuration-dependent bounds are checked before the handler runs (DESIGN.md
+safety 16). A handler that starts something (a motion) may give an ``undo``: if its reply,
+already built and encoded, cannot be sent, ``undo(reply)`` cancels what it started.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from protocol.errors import (
     TrusbotError,
 )
 from protocol.keys import caller_of, is_wildcard
+from protocol.limits import RequestLimits
 from protocol.messages import ErrorReply
 
 log = logging.getLogger(__name__)
@@ -60,6 +66,8 @@ class Command:
     key: str
     request_model: type[BaseModel]
     fn: Callable[[Any], BaseModel | Encoded]
+    undo: Callable[[BaseModel | Encoded], None] | None = None
+    """Cancels what ``fn`` started when its reply could not be sent."""
 
 
 class CommandServer:
@@ -70,9 +78,11 @@ class CommandServer:
         session: zenoh.Session,
         commands: list[Command],
         on_error: Callable[[str, TrusbotError], None] | None = None,
+        limits: RequestLimits | None = None,
     ) -> None:
         self._session = session
         self._on_error = on_error
+        self._limits = limits
         self._stop = threading.Event()
         self._queryables: list[zenoh.Queryable[None]] = []
         self._threads: list[threading.Thread] = []
@@ -99,6 +109,7 @@ class CommandServer:
     def add_catch_all(self, pattern: str, known: set[str]) -> None:
         """Answer queries on ``pattern`` (e.g. ``.../robot/cmd/**``) that name no known command
         with NOT_FOUND; ``<known base>/<user>`` is left to that command's own queryable."""
+        prefix = pattern.removesuffix("/**") + "/"
 
         def serve(query: zenoh.Query) -> None:
             key = str(query.key_expr)
@@ -117,9 +128,11 @@ class CommandServer:
                 )
             else:
                 names = ", ".join(sorted(k.rsplit("/", 1)[-1] for k in known))
+                # the command is the chunk after .../cmd/ (the last one is the caller's name)
+                command = key[len(prefix):].split("/", 1)[0] if key.startswith(prefix) else key
                 err = NotFoundError(
-                    f"unknown command {key.rsplit('/', 1)[-1]!r}; commands are: {names}",
-                    {"field": "key_expr", "selector": key},
+                    f"unknown command {command!r}; commands are: {names}",
+                    {"field": "key_expr", "selector": key, "command": command},
                 )
             if self._on_error is not None:
                 self._on_error(key, err)
@@ -184,7 +197,7 @@ class CommandServer:
                     {"field": "key_expr", "selector": selector},
                 )
             payload = query.payload.to_bytes() if query.payload is not None else None
-            request = decode(payload, cmd.request_model)
+            request = decode(payload, cmd.request_model, limits=self._limits)
             request = _as_caller(request, user)
             reply = cmd.fn(request)
         except TrusbotError as err:
@@ -199,10 +212,15 @@ class CommandServer:
                 self._on_error(selector, internal)
             self._reply_error(query, internal)
             return
-        if isinstance(reply, Encoded):
-            query.reply(selector, reply.data, encoding=reply.encoding)
-        else:
-            query.reply(selector, encode(reply), encoding=encoding_of(reply))
+        try:
+            if isinstance(reply, Encoded):
+                query.reply(selector, reply.data, encoding=reply.encoding)
+            else:
+                query.reply(selector, encode(reply), encoding=encoding_of(reply))
+        except Exception:
+            log.exception("reply to %s could not be sent", selector)
+            if cmd.undo is not None:
+                cmd.undo(reply)
 
     def close(self) -> None:
         if self._stop.is_set():

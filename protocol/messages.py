@@ -4,7 +4,11 @@ Units are the service's internal ones: radians for the rotary joints (ry, rx, rz
 for the translation d and for poses. The CLI converts degrees at the edge.
 
 Every model forbids extra fields and non-finite numbers, so a malformed request is refused
-before it reaches the robot, with the offending field named.
+before it reaches the robot, with the offending field named. Each request model also carries its
+physical bounds (speeds, durations, watchdogs, scan ranges and steps, counts, depths, names):
+the constants of ``protocol.limits`` in the field declarations, and the bounds that depend on
+the robot's configuration in ``model_validator`` checks that read the service's
+:class:`~protocol.limits.RequestLimits` from the validation context (DESIGN.md safety 16).
 """
 
 from __future__ import annotations
@@ -13,12 +17,47 @@ import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
 from protocol.errors import ErrorCode
+from protocol.limits import (
+    HOME_WATCHDOG_MIN_S,
+    MAX_COORD_MM,
+    MAX_SCAN_STEPS,
+    MAX_VOXEL_INDEX,
+    ROTATION_TOLERANCE,
+    SCAN_STEP_MIN,
+    SPEED_SCALE_MIN,
+    WATCHDOG_LOOP_PERIODS,
+    WATCHDOG_MAX_S,
+    WATCHDOG_MIN_S,
+    RequestLimits,
+    door_error,
+    limits_of,
+)
 
 ClientId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}$")]
+"""A name a request gives to something the service stores (a scan, a report) or looks up (a
+job, a calibration): one plain key chunk that cannot start with a dot, so it can never name a
+path outside the service's own folder."""
+SpeedScale = Annotated[float, Field(ge=SPEED_SCALE_MIN, le=1.0, allow_inf_nan=False)]
+"""Fraction of each joint's velocity and acceleration limits a move may use."""
+Watchdog = Annotated[float, Field(ge=WATCHDOG_MIN_S, le=WATCHDOG_MAX_S, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-MAX_COORD_MM, le=MAX_COORD_MM, allow_inf_nan=False)]
+DepthMm = Annotated[float, Field(ge=1.0, le=300.0, allow_inf_nan=False)]
+"""A scanner depth setting (mm); the service checks it is one its scanner has."""
+
+
+def _check_watchdog(value: float, lim: RequestLimits | None, field: str = "watchdog_s") -> None:
+    if lim is not None and value < lim.watchdog_min_s:
+        raise door_error(
+            "out_of_limits",
+            f"field '{field}': {value:g} s is shorter than {lim.watchdog_min_s:g} s "
+            f"({WATCHDOG_LOOP_PERIODS} control-loop periods)",
+            field=field, value=value, limit=lim.watchdog_min_s,
+        )
 
 
 class Message(BaseModel):
@@ -40,7 +79,10 @@ class EmptyRequest(Request):
 class HomeRequest(Request):
     """Home all axes with the homing method of each joint's config."""
 
-    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 30.0
+    watchdog_s: Annotated[
+        float, Field(ge=HOME_WATCHDOG_MIN_S, le=WATCHDOG_MAX_S, allow_inf_nan=False)
+    ] = 30.0
+    """Homing must end within this (else FAULT)."""
     for_client: ClientId | None = None
     """Set by a delegate (the guidance service) to the client it moves the robot for: that
     client must command the robot, or becomes its commander while no one does."""
@@ -50,11 +92,19 @@ class MoveJointsRequest(Request):
     """Absolute joint-space move; ``q`` = (ry, rx, rz, d) in rad, rad, rad, mm."""
 
     q: Annotated[list[FiniteFloat], Field(min_length=1, max_length=16)]
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
-    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+    speed_scale: SpeedScale = 1.0
+    watchdog_s: Watchdog = 2.0
     for_client: ClientId | None = None
     """Set by a delegate (the guidance service) to the client it moves the robot for: that
     client must command the robot, or becomes its commander while no one does."""
+
+    @model_validator(mode="after")
+    def _door(self, info: ValidationInfo) -> MoveJointsRequest:
+        lim = limits_of(info.context)
+        if lim is not None:
+            lim.check_q(list(self.q))
+            _check_watchdog(self.watchdog_s, lim)
+        return self
 
 
 class MovePoseRequest(Request):
@@ -64,11 +114,48 @@ class MovePoseRequest(Request):
         list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]],
         Field(min_length=4, max_length=4),
     ]
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
-    watchdog_s: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 2.0
+    speed_scale: SpeedScale = 1.0
+    watchdog_s: Watchdog = 2.0
     for_client: ClientId | None = None
     """Set by a delegate (the guidance service) to the client it moves the robot for: that
     client must command the robot, or becomes its commander while no one does."""
+
+    @model_validator(mode="after")
+    def _door(self, info: ValidationInfo) -> MovePoseRequest:
+        T = self.T_R_P
+        if any(abs(T[3][c] - (1.0 if c == 3 else 0.0)) > ROTATION_TOLERANCE for c in range(4)):
+            raise door_error("invalid_argument",
+                             f"field 'T_R_P': the last row must be [0, 0, 0, 1], got {T[3]}",
+                             field="T_R_P.3")
+        for r in range(3):
+            if abs(T[r][3]) > MAX_COORD_MM:
+                raise door_error(
+                    "out_of_limits",
+                    f"field 'T_R_P.{r}.3': translation {T[r][3]:g} mm exceeds "
+                    f"±{MAX_COORD_MM:g} mm", field=f"T_R_P.{r}.3", limit=MAX_COORD_MM)
+            for c in range(3):
+                if abs(T[r][c]) > 1.0 + ROTATION_TOLERANCE:
+                    raise door_error("invalid_argument", "field 'T_R_P': the rotation block is "
+                                     f"not orthonormal (|R[{r}][{c}]| = {abs(T[r][c]):g} > 1)",
+                                     field=f"T_R_P.{r}.{c}")
+        for a in range(3):
+            for b in range(3):
+                dot = sum(T[k][a] * T[k][b] for k in range(3))
+                if abs(dot - (1.0 if a == b else 0.0)) > ROTATION_TOLERANCE:
+                    raise door_error(
+                        "invalid_argument",
+                        f"field 'T_R_P': the rotation block is not orthonormal (columns {a} "
+                        f"and {b}: dot product {dot:.3g}; tolerance {ROTATION_TOLERANCE:g})",
+                        field="T_R_P", limit=ROTATION_TOLERANCE)
+        det = (T[0][0] * (T[1][1] * T[2][2] - T[1][2] * T[2][1])
+               - T[0][1] * (T[1][0] * T[2][2] - T[1][2] * T[2][0])
+               + T[0][2] * (T[1][0] * T[2][1] - T[1][1] * T[2][0]))
+        if det < 0.0:
+            raise door_error("invalid_argument",
+                             "field 'T_R_P': the rotation block is a reflection (det < 0)",
+                             field="T_R_P")
+        _check_watchdog(self.watchdog_s, limits_of(info.context))
+        return self
 
 
 class SetInterlockRequest(Request):
@@ -245,24 +332,38 @@ class JobReply(Message):
 
 class JobsReply(Message):
     jobs: list[JobStatus]
+    instance: str | None = None
+    """The answering guidance service's instance id: a launcher's readiness check verifies it
+    is the instance it started, not a stale one on the same endpoint."""
 
 
 class JobRequest(Request):
     """``jobs`` (one job, or all when job_id is None) and ``cancel`` (the running job if None)."""
 
-    job_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    job_id: Name | None = None
 
 
 class CalibrateProbeRequest(Request):
     n_poses: Annotated[int, Field(ge=8, le=200)] = 24
-    depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = None
+    depth_mm: DepthMm | None = None
     """Depth setting of the calibration; None: the scanner's current one."""
-    second_depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = 80.0
+    second_depth_mm: DepthMm | None = 80.0
     """A second depth setting for the isocenter (eq. 3-4); None: use the CAD isocenter."""
     n_dual: Annotated[int, Field(ge=0, le=50)] = 4
-    max_incidence_deg: Annotated[float, Field(gt=0.0, lt=60.0, allow_inf_nan=False)] = 20.0
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    max_incidence_deg: Annotated[float, Field(ge=1.0, lt=60.0, allow_inf_nan=False)] = 20.0
+    speed_scale: SpeedScale = 1.0
     seed: Annotated[int, Field(ge=0, le=2**31)] = 0
+
+    @model_validator(mode="after")
+    def _door(self) -> CalibrateProbeRequest:
+        if self.depth_mm is not None and self.second_depth_mm == self.depth_mm:
+            raise door_error("invalid_argument", "field 'second_depth_mm' must differ from "
+                             f"depth_mm ({self.depth_mm:g} mm)", field="second_depth_mm")
+        if self.n_dual > self.n_poses:
+            raise door_error("invalid_argument", f"field 'n_dual': {self.n_dual} dual-depth "
+                             f"poses exceed n_poses = {self.n_poses}", field="n_dual",
+                             limit=self.n_poses)
+        return self
 
 
 class CalibrateHandEyeRequest(Request):
@@ -271,9 +372,9 @@ class CalibrateHandEyeRequest(Request):
 
     n_fit: Annotated[int, Field(ge=5, le=200)] | None = None
     n_validation: Annotated[int, Field(ge=0, le=100)] | None = None
-    depth_mm: Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False)] | None = None
+    depth_mm: DepthMm | None = None
     gain_db: Annotated[float, Field(ge=-40.0, le=60.0, allow_inf_nan=False)] | None = None
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    speed_scale: SpeedScale = 1.0
     seed: Annotated[int, Field(ge=0, le=10_000)] = 0
     """Offset into the planner's low-discrepancy sequences (another, disjoint pose set)."""
 
@@ -283,7 +384,7 @@ class CalibrationRequest(Request):
 
     action: Literal["list", "show", "use"] = "list"
     kind: Literal["probe", "needle", "handeye"] | None = None
-    id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    id: Name | None = None
 
 
 class CalibrationReply(Message):
@@ -299,7 +400,7 @@ class VolumeRequest(Request):
     """``volume``: a stored scan's voxels, for a workstation that cannot read the guidance
     computer's disk."""
 
-    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+    name: Name
     """The scan's name (its NRRD's stem under the scans folder)."""
 
 
@@ -325,38 +426,103 @@ class ScanRequest(Request):
     ``step`` degrees; linear: d (along the insertion axis) in mm. Other joints stay put."""
 
     kind: Literal["rotary", "linear"] = "rotary"
-    start: FiniteFloat = -60.0
-    stop: FiniteFloat = 60.0
-    step: Annotated[float, Field(gt=0.0, le=30.0, allow_inf_nan=False)] = 1.0
+    start: Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False)] = -60.0
+    stop: Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False)] = 60.0
+    step: Annotated[float, Field(ge=SCAN_STEP_MIN, le=30.0, allow_inf_nan=False)] = 1.0
     spacing_mm: Annotated[float, Field(ge=0.1, le=5.0, allow_inf_nan=False)] = 0.5
     method: Literal["nearest", "trilinear"] = "nearest"
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
-    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
+    speed_scale: SpeedScale = 1.0
+    name: Name | None = None
     """File stem of the NRRD under the scans folder (default: the job id)."""
+
+    @property
+    def n_steps(self) -> int:
+        """Poses the scan visits: ``start``, then every ``step`` towards ``stop``."""
+        return math.floor(abs(self.stop - self.start) / self.step + 1e-9) + 1
+
+    @model_validator(mode="after")
+    def _door(self, info: ValidationInfo) -> ScanRequest:
+        if self.n_steps > MAX_SCAN_STEPS:
+            raise door_error(
+                "out_of_limits",
+                f"field 'step': {self.n_steps} scan steps from {self.start:g} to {self.stop:g} "
+                f"by {self.step:g} exceed the limit of {MAX_SCAN_STEPS}",
+                field="step", steps=self.n_steps, limit=MAX_SCAN_STEPS)
+        lim = limits_of(info.context)
+        joint = lim.scan_joints.get(self.kind) if lim is not None else None
+        if lim is not None and joint is not None:
+            j = lim.joints[joint]
+            to_wire = math.radians if self.kind == "rotary" else float
+            for name in ("start", "stop"):
+                v = float(getattr(self, name))
+                if not j.lower <= to_wire(v) <= j.upper:
+                    raise door_error(
+                        "out_of_limits",
+                        f"field '{name}': the scan reaches {j.name} = {j.shown(to_wire(v))}, "
+                        f"outside its limits {j.range_shown()}",
+                        field=name, joint=j.name, value=v, lower=j.lower, upper=j.upper)
+        return self
 
 
 class CalibrateNeedleRequest(Request):
     """Scan the implanted stylet segment (rotary ± ``sweep_deg``) and fit the guide (III-B)."""
 
-    sweep_deg: Annotated[float, Field(gt=0.0, le=60.0, allow_inf_nan=False)] = 15.0
-    step_deg: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 1.0
+    sweep_deg: Annotated[float, Field(ge=0.1, le=60.0, allow_inf_nan=False)] = 15.0
+    step_deg: Annotated[float, Field(ge=SCAN_STEP_MIN, le=10.0, allow_inf_nan=False)] = 1.0
     spacing_mm: Annotated[float, Field(ge=0.1, le=2.0, allow_inf_nan=False)] = 0.5
-    needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] = 200.0
+    needle_length_mm: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] = 200.0
     """Length of the needle the stylet segment stands for (for λ, the offset of others)."""
-    g_nominal_P: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    g_nominal_P: Annotated[
+        list[Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]],
+        Field(min_length=3, max_length=3),
+    ] = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    """The guide's nominal direction in P (normalised; each component in [-1, 1])."""
+
+    @property
+    def n_steps(self) -> int:
+        return math.floor(2.0 * self.sweep_deg / self.step_deg + 1e-9) + 1
+
+    @model_validator(mode="after")
+    def _door(self) -> CalibrateNeedleRequest:
+        if self.n_steps > MAX_SCAN_STEPS:
+            raise door_error(
+                "out_of_limits",
+                f"field 'step_deg': {self.n_steps} steps over ±{self.sweep_deg:g} deg exceed "
+                f"the limit of {MAX_SCAN_STEPS}", field="step_deg", steps=self.n_steps,
+                limit=MAX_SCAN_STEPS)
+        norm = math.sqrt(sum(x * x for x in self.g_nominal_P))
+        if norm < 0.1:
+            raise door_error("invalid_argument", f"field 'g_nominal_P': {self.g_nominal_P} is "
+                             "not a direction (norm below 0.1)", field="g_nominal_P", limit=0.1)
+        return self
 
 
 class TargetRequest(Request):
     """Aim the needle guide at a target: a point in R (mm) or a voxel of a stored scan."""
 
-    target_R_mm: Vec3 | None = None
-    volume: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")] | None = None
-    voxel: Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
-                     Field(min_length=3, max_length=3)] | None = None
-    needle_length_mm: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] | None = None
+    target_R_mm: Annotated[list[Coordinate], Field(min_length=3, max_length=3)] | None = None
+    volume: Name | None = None
+    voxel: Annotated[
+        list[Annotated[float, Field(ge=0.0, le=MAX_VOXEL_INDEX, allow_inf_nan=False)]],
+        Field(min_length=3, max_length=3),
+    ] | None = None
+    needle_length_mm: Annotated[float, Field(ge=1.0, le=500.0, allow_inf_nan=False)] | None = None
     mode: Literal["line", "tip"] = "line"
     move: bool = True
-    speed_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+    speed_scale: SpeedScale = 1.0
+
+    @model_validator(mode="after")
+    def _door(self) -> TargetRequest:
+        if (self.target_R_mm is None) == (self.volume is None):
+            raise door_error("invalid_argument", "give either target_R_mm or volume + voxel",
+                             field="target_R_mm")
+        if self.volume is not None and self.voxel is None:
+            raise door_error("invalid_argument", "field 'voxel' is required with 'volume'",
+                             field="voxel")
+        if self.voxel is not None and self.volume is None:
+            raise door_error("invalid_argument", "field 'voxel' needs 'volume' (the scan it "
+                             "indexes)", field="volume")
+        return self
 
 
 Experiment = Literal["string_grid", "reversed", "direct"]
@@ -364,8 +530,11 @@ ALL_EXPERIMENTS: tuple[Experiment, ...] = ("string_grid", "reversed", "direct")
 
 
 class ValidateRequest(Request):
-    experiments: list[Experiment] = Field(default_factory=lambda: list(ALL_EXPERIMENTS))
-    report_dir: Annotated[str, Field(min_length=1, max_length=4096)] = "var/report"
+    experiments: Annotated[list[Experiment], Field(min_length=1, max_length=3)] = Field(
+        default_factory=lambda: list(ALL_EXPERIMENTS))
+    report: Name | None = None
+    """The report's name: its files go to ``<storage_dir>/reports/<report>/`` on the guidance
+    computer (default: the job id). A request names its output, never a path."""
 
 
 class SimSceneRequest(Request):

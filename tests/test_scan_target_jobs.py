@@ -28,6 +28,7 @@ from protocol.errors import (
 from protocol.keys import Keys
 from protocol.messages import (
     CalibrateNeedleRequest,
+    EmptyRequest,
     JobReply,
     JobRequest,
     JobsReply,
@@ -123,12 +124,18 @@ def test_a_job_started_while_no_one_commands_makes_its_starter_the_commander(
 
 
 def test_scan_beyond_joint_limits_is_refused_naming_the_field(rig: StackRig) -> None:
+    """Refused at the door (safety 16), naming the field and the limit: no job id, no job,
+    nothing moved and the robot still ENABLED (it used to start a job that failed and
+    latched STOPPED)."""
     _true_probe_calibration(rig)
-    job = _start(rig, "scan", ScanRequest(start=-100, stop=0, step=5))
-    st = _wait(rig, job, 10.0)
-    assert st.progress.state is JobState.FAILED and st.error is not None
-    assert st.error.code.value == "out_of_limits" and "rz" in st.error.message
-    assert st.error.details.get("field") == "start"
+    before = rig.robot.state()
+    with pytest.raises(OutOfLimitsError, match="rz") as ei:
+        _start(rig, "scan", ScanRequest(start=-100, stop=0, step=5))
+    assert ei.value.details.get("field") == "start"
+    assert ei.value.details.get("lower") == pytest.approx(math.radians(-95))
+    assert call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0).jobs == []
+    after = rig.robot.state()
+    assert after.mode is RobotMode.ENABLED and after.last_motion == before.last_motion
 
 
 @pytest.mark.slow
@@ -201,10 +208,12 @@ def test_unreachable_target_refused(rig: StackRig) -> None:
     _true_probe_calibration(rig)
     rig.guidance.store.save("needle", {"g_P": [0.0, 0.0, 1.0], "q_P_mm": [35.0, 0.0, 45.0],
                                        "needle_length_mm": 200.0}, {"source": "test"})
-    st = _wait(rig, _start(rig, "target", TargetRequest(target_R_mm=[0.0, 0.0, 5000.0])), 20.0)
-    assert st.progress.state is JobState.FAILED and st.error is not None
-    assert st.error.code.value == "out_of_limits"
-    assert "unreachable" in st.error.message or "limit" in st.error.message
+    before = rig.robot.state()
+    with pytest.raises(OutOfLimitsError, match=r"unreachable|limit"):  # at the door (safety 16)
+        _start(rig, "target", TargetRequest(target_R_mm=[0.0, 0.0, 5000.0]))
+    assert call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0).jobs == []
+    after = rig.robot.state()
+    assert after.mode is RobotMode.ENABLED and after.last_motion == before.last_motion
 
 
 def test_cancelled_scan_keeps_what_was_acquired(rig: StackRig) -> None:
@@ -235,7 +244,7 @@ def test_target_voxel_outside_volume_refused(rig: StackRig) -> None:
         call(rig.session, K.guidance_cmd("target", ME),
              TargetRequest(volume="nope", voxel=[1, 2, 3]), JobReply, 5.0)
     with pytest.raises(OutOfLimitsError.__mro__[1]):
-        call(rig.session, K.guidance_cmd("target", ME), TargetRequest(), JobReply, 5.0)
+        call(rig.session, K.guidance_cmd("target", ME), EmptyRequest(), JobReply, 5.0)
 
 
 def test_job_deadman_cancels_when_the_starter_dies(rig: StackRig) -> None:

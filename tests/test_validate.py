@@ -97,14 +97,14 @@ def test_validation_on_the_simulator_writes_a_sane_report(rig: StackRig, tmp_pat
     cals = run_plan(rig.session, calibrate, "sim", poll_s=0.3)
     probe_id = cals[0].result["calibration_id"]
     needle_id = cals[2].result["calibration_id"]
-    report_dir = tmp_path / "report"
+    report_dir = rig.config.guidance.storage_dir / "reports" / "v1"  # named, never a path
     t0 = time.monotonic()
-    st = _wait(rig, _start(rig, ValidateRequest(report_dir=str(report_dir))), 240.0)
+    st = _wait(rig, _start(rig, ValidateRequest(report="v1")), 240.0)
     took_s = time.monotonic() - t0
     assert st.progress.state is JobState.DONE, st.error
     assert took_s < 180.0, f"validation took {took_s:.0f} s"
     res = st.result
-    assert res is not None
+    assert res is not None and res["report_dir"] == str(report_dir)
     for name in (
         "report.md",
         "report.json",

@@ -19,6 +19,7 @@ import urllib.request
 from contextlib import ExitStack
 
 from daemon.config import RobotConfig
+from daemon.supervise import Supervisor, become_child, stop_child
 from protocol.zenoh_config import ZenohSettings
 
 log = logging.getLogger(__name__)
@@ -28,7 +29,8 @@ DEFAULT_PORT = 8447
 
 
 def _workstation_process(settings_json: str, system: str, host: str, port: int,
-                         token: str) -> None:
+                         token: str, parent_pid: int) -> None:
+    become_child(parent_pid)  # dies with `up` (daemon/supervise.py)
     logging.basicConfig(level=logging.WARNING,
                         format="%(asctime)s %(levelname)s workstation %(name)s: %(message)s")
     from workstation.server import serve_forever
@@ -38,18 +40,19 @@ def _workstation_process(settings_json: str, system: str, host: str, port: int,
 
 
 def _stop(child: multiprocessing.process.BaseProcess) -> None:
-    if child.is_alive():
-        child.terminate()  # SIGTERM: uvicorn shuts down, the zenoh session closes
-        child.join(timeout=10.0)
-    if child.is_alive():
-        child.kill()
-        child.join(timeout=5.0)
+    stop_child(child)  # SIGTERM: uvicorn shuts down, the zenoh session closes
+
+
+NAME = "workstation"
 
 
 def start_workstation(stack: ExitStack, config: RobotConfig, host: str = "127.0.0.1",
-                      timeout_s: float = 30.0) -> str | None:
+                      timeout_s: float = 30.0, supervisor: Supervisor | None = None,
+                      children: dict[str, multiprocessing.process.BaseProcess] | None = None,
+                      ) -> str | None:
     """Start the workstation for the services of ``config``; returns the operator URL (None
-    when disabled or it did not come up)."""
+    when disabled or it did not come up). With ``supervisor`` its process is watched once up
+    and goes into ``children`` (which ``up`` stops on the way out) instead of ``stack``."""
     raw = os.environ.get(PORT_ENV, str(DEFAULT_PORT)).strip().lower()
     if raw in ("off", "0", "no", ""):
         return None
@@ -63,10 +66,13 @@ def start_workstation(stack: ExitStack, config: RobotConfig, host: str = "127.0.
     token = secrets.token_urlsafe(16)
     child = multiprocessing.get_context("spawn").Process(
         target=_workstation_process, name="trusbot-workstation",
-        args=(settings.model_dump_json(), config.system.name, host, port, token),
+        args=(settings.model_dump_json(), config.system.name, host, port, token, os.getpid()),
     )
     child.start()
-    stack.callback(_stop, child)
+    if children is not None:
+        children[NAME] = child
+    else:
+        stack.callback(_stop, child)
     base = f"http://{host}:{port}"
     deadline = time.monotonic() + timeout_s
     while True:
@@ -82,6 +88,8 @@ def start_workstation(stack: ExitStack, config: RobotConfig, host: str = "127.0.
             _stop(child)
             return None
         time.sleep(0.2)
+    if supervisor is not None:
+        supervisor.watch(NAME, child)
     url = f"{base}/?token={token}"
     log.info("workstation up: operator %s  observer %s/observer", url, base)
     return url

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,13 @@ import numpy as np
 
 from calib.kinematics import JointLimitError, JointLimits, TrusKinematics
 from calib.needle import NeedleGuideCalibration, NeedleSegmentationError, calibrate_needle_guide
-from calib.reconstruct import Reconstructor, SliceCalibration, grid_for_sweep, sector_mask
+from calib.reconstruct import (
+    Reconstructor,
+    SliceCalibration,
+    VolumeGrid,
+    grid_for_sweep,
+    sector_mask,
+)
 from calib.targeting import UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
@@ -37,6 +44,7 @@ from protocol.errors import (
     TrusbotError,
     WrongStateError,
 )
+from protocol.limits import MAX_VOLUME_VOXELS
 from protocol.messages import (
     CalibrateNeedleRequest,
     RobotMode,
@@ -71,6 +79,16 @@ def slice_calibration(store: CalibrationStore, depth_mm: float,
 def scans_dir(config: RobotConfig) -> Path:
     """Where the scans' NRRD files are stored (``<storage_dir>/scans/<name>.nrrd``)."""
     return Path(config.guidance.storage_dir) / "scans"
+
+
+@dataclass(frozen=True)
+class ScanPlan:
+    """What a scan needs before its first move, all checked (:meth:`GuidanceJobs.plan_scan`)."""
+
+    q0: list[float]
+    cal: SliceCalibration
+    steps: list[list[float]]
+    grid: VolumeGrid
 
 
 class GuidanceJobs:
@@ -139,14 +157,31 @@ class GuidanceJobs:
         return out
 
     # ------------------------------------------------------------------ scan
-    def scan(self, ctx: JobContext, req: ScanRequest, *,
-             save_as: str | None = None) -> dict[str, Any]:
-        q0 = self._require_ready("scan")
-        depth = self.current_depth()
-        cal = slice_calibration(self.store, depth)
+    def plan_scan(self, req: ScanRequest, q0: list[float] | None = None) -> ScanPlan:
+        """The scan's poses and grid from the robot's current joints (or ``q0``), refused
+        before anything moves: robot not ready, no calibration at this depth, a pose outside
+        the limits, too many steps or voxels, a name already taken."""
+        q0 = self._require_ready("scan") if q0 is None else q0
+        cal = slice_calibration(self.store, self.current_depth())
         steps = self._sweep(q0, req.kind, req.start, req.stop, req.step)
         grid = grid_for_sweep([self.kin.fk(np.asarray(q)) for q in steps], cal,
                               spacing_mm=req.spacing_mm)
+        voxels = math.prod(grid.shape)
+        if voxels > MAX_VOLUME_VOXELS:
+            raise OutOfLimitsError(
+                f"field 'spacing_mm': the scan's volume would have {voxels:.3g} voxels "
+                f"({' x '.join(map(str, grid.shape))} at {req.spacing_mm:g} mm), more than "
+                f"{MAX_VOLUME_VOXELS:.3g}: a coarser spacing or a shorter sweep",
+                {"field": "spacing_mm", "voxels": voxels, "limit": MAX_VOLUME_VOXELS})
+        if req.name is not None and (self.scans_dir / f"{req.name}.nrrd").exists():
+            raise InvalidArgumentError(f"scan {req.name!r} exists; scans are never overwritten",
+                                       {"field": "name"})
+        return ScanPlan(list(q0), cal, steps, grid)
+
+    def scan(self, ctx: JobContext, req: ScanRequest, *,
+             save_as: str | None = None, plan: ScanPlan | None = None) -> dict[str, Any]:
+        p = plan if plan is not None else self.plan_scan(req)
+        q0, cal, steps, grid = p.q0, p.cal, p.steps, p.grid
         recon = Reconstructor(grid, cal, method=req.method)
         name = save_as or req.name or ctx.job.id
         path = self.scans_dir / f"{name}.nrrd"

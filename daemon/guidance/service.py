@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import logging
+import secrets
 import threading
 import time
 from contextlib import ExitStack
@@ -18,6 +19,8 @@ import zenoh
 from zenoh import ext as zext
 
 from daemon.config import RobotConfig
+from daemon.endpoints import open_service_session
+from daemon.guidance import door
 from daemon.guidance.frames import FrameSource, png_bytes
 from daemon.guidance.handeye_job import start_handeye_job
 from daemon.guidance.jobs import Job, JobRunner
@@ -26,6 +29,7 @@ from daemon.guidance.scan_job import GuidanceJobs, scans_dir, slice_calibration
 from daemon.guidance.store import CalibrationStore
 from daemon.guidance.validate_job import run_validation
 from daemon.kinematics import kinematics_from_config
+from daemon.limits import request_limits
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber
 from drivers.volume_io import read_volume, volume_reply
@@ -61,17 +65,19 @@ from protocol.messages import (
     VolumeRequest,
 )
 from protocol.presence import watch_presence
-from protocol.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
 
 
 class GuidanceService:
     """Use as ``with GuidanceService(cfg, grabber) as svc:``; ``grabber`` None opens the
-    configured backend (``sim`` needs one injected: the simulated probe world's renderer)."""
+    configured backend (``sim`` needs one injected: the simulated probe world's renderer).
+    ``instance``: this instance's id, given in ``jobs`` replies (default: a random one)."""
 
-    def __init__(self, config: RobotConfig, grabber: FrameGrabber | None = None) -> None:
+    def __init__(self, config: RobotConfig, grabber: FrameGrabber | None = None,
+                 instance: str | None = None) -> None:
         self.config = config
+        self.instance = instance or secrets.token_hex(8)
         self.keys = Keys(config.system.name)
         self._grabber = grabber
         self._stack = ExitStack()
@@ -94,7 +100,7 @@ class GuidanceService:
 
     def _open(self) -> None:
         g = self.config.guidance
-        self.session = self._stack.enter_context(open_session(g.zenoh, check="guidance service"))
+        self.session = self._stack.enter_context(open_service_session(g.zenoh, "guidance service"))
         session = self.session
         self.robot = RobotClient(session, self.config.system.name, client_id="guidance")
         sub = zext.declare_advanced_subscriber(
@@ -116,7 +122,9 @@ class GuidanceService:
         self.kinematics = kinematics_from_config(self.config)
         self.jobs = JobRunner(self._publish_job, self._stop_robot, self._authorize_job)
         self._stack.callback(self.jobs.join)
-        server = CommandServer(session, self._commands(), on_error=self._rejected)
+        self.limits = request_limits(self.config)
+        server = CommandServer(session, self._commands(), on_error=self._rejected,
+                               limits=self.limits)
         self._stack.callback(server.close)
         prefix = self.keys.guidance_cmd_base("x").rsplit("/", 1)[0]
         server.add_catch_all(prefix + "/**", {c.key for c in self._commands()})
@@ -129,7 +137,8 @@ class GuidanceService:
         )
         self._stack.callback(alive_sub.undeclare)
         log.info(
-            "guidance service up: grabber %s, zenoh listen %s connect %s",
+            "guidance service up: instance %s, grabber %s, zenoh listen %s connect %s",
+            self.instance,
             grabber.source,
             g.zenoh.listen,
             g.zenoh.connect,
@@ -206,6 +215,14 @@ class GuidanceService:
                 {"model": model, "job": job},
             )
 
+    def _door(self, job: str, client: str, ready: bool = True) -> list[float]:
+        """At the door of every job (daemon/guidance/door.py): no job running, ``client`` may
+        start one, the robot enabled and homed (``ready``); returns its joints."""
+        door.require_idle(self.jobs)
+        assert self.robot is not None
+        st = door.require_ready(self.robot, job, client, ready)
+        return [j.position for j in st.joints]
+
     def _rejected(self, key: str, err: TrusbotError) -> None:
         log.warning("rejected %s: %s", key, err)
 
@@ -222,6 +239,10 @@ class GuidanceService:
         def calibrate_probe(r: CalibrateProbeRequest) -> JobReply:
             assert self.robot is not None and self.frames is not None
             self._trus_only("calibrate_probe")
+            self._door("calibrate_probe", r.client)
+            door.check_probe_depths(r.depth_mm, r.second_depth_mm, self.current_depth(),
+                                    door.depth_settings(self.config, self.sim_world),
+                                    drivable=self.sim_world is not None)
             job = ProbeCalibrationJob(
                 self.config,
                 self.robot.acting_for(r.client),
@@ -231,10 +252,16 @@ class GuidanceService:
                 self.current_depth,
                 lambda result, prov: self.store.save("probe", result, prov),
             )
+            job._limits()  # the calibration workspace within the joints' limits
             started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def calibrate_handeye(r: CalibrateHandEyeRequest) -> JobReply:
+            if self.config.kinematics.model == "arm6":  # else refused below, naming the model
+                self._door("calibrate_handeye", r.client)
+                door.check_scanner(r.depth_mm, r.gain_db,
+                                   door.depth_settings(self.config, self.sim_world),
+                                   self.config, drivable=self.sim_world is not None)
             return JobReply(job=start_handeye_job(self, r).status())
 
         def volume(r: VolumeRequest) -> VolumeReply:
@@ -248,8 +275,8 @@ class GuidanceService:
 
         def jobs(r: JobRequest) -> JobsReply:
             if r.job_id is not None:
-                return JobsReply(jobs=[self.jobs.get(r.job_id).status()])
-            return JobsReply(jobs=[j.status() for j in self.jobs.list()])
+                return JobsReply(jobs=[self.jobs.get(r.job_id).status()], instance=self.instance)
+            return JobsReply(jobs=[j.status() for j in self.jobs.list()], instance=self.instance)
 
         def cancel(r: JobRequest) -> JobReply:
             return JobReply(job=self.jobs.cancel(r.job_id).status())
@@ -279,21 +306,21 @@ class GuidanceService:
 
         def scan(r: ScanRequest) -> JobReply:
             gj = scan_jobs("scan", r.client)
-            slice_calibration(self.store, self.current_depth())  # refuse at once, not in a job
-            job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r), r.client)
+            plan = gj.plan_scan(r, self._door("scan", r.client))  # poses, grid, name: all now
+            job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r, plan=plan), r.client)
             return JobReply(job=job.status())
 
         def calibrate_needle(r: CalibrateNeedleRequest) -> JobReply:
             gj = scan_jobs("calibrate_needle", r.client)
-            slice_calibration(self.store, self.current_depth())
+            door.check_needle(gj, r, self._door("calibrate_needle", r.client), self.limits)
             started = self.jobs.start(
                 "calibrate_needle", lambda ctx: gj.calibrate_needle(ctx, r), r.client)
             return JobReply(job=started.status())
 
         def target(r: TargetRequest) -> JobReply:
             gj = scan_jobs("target", r.client)
-            gj.target_point(r)  # bad targets are refused here, with the field named
-            gj.active_guide()
+            q0 = self._door("target", r.client, ready=r.move)
+            door.check_target(gj, r, q0)  # the point, the guide and a solution, or refused
             job = self.jobs.start("target", lambda ctx: gj.target(ctx, r), r.client)
             return JobReply(job=job.status())
 
@@ -302,6 +329,7 @@ class GuidanceService:
                 raise NotFoundError("validate runs the paper's experiments on the simulated "
                                     "world: start the services with --sim")
             gj = scan_jobs("validate", r.client)
+            self._door("validate", r.client)
             slice_calibration(self.store, self.current_depth())
             gj.active_guide()
             world = self.sim_world

@@ -26,7 +26,8 @@ Wiring (what the ``validate`` command passes)::
   ``true_T_W_P``, ``T_W_R``, ``true_guide_g_P``/``true_guide_q_P``, ``true_inclusions_R``,
   ``scene_name``). Swapping the phantom is what a lab technician does between experiments;
   the true needle guide stands in for the implanted-and-imaged markers (b) and for the CT (c);
-* ``req``: :class:`~protocol.messages.ValidateRequest` (``experiments``, ``report_dir``);
+* ``req``: :class:`~protocol.messages.ValidateRequest` (``experiments``, ``report``: the
+  report's name; its folder is :func:`report_dir`, under the service's storage);
 * ``settings``: :class:`ValidationSettings` (scan steps, reference pose...), defaults chosen
   so the three experiments take about 2 minutes on the simulator.
 
@@ -54,7 +55,8 @@ Experiments
     is compared with the TRUE inclusion centre (the paper's CT measurement). Also reported: the
     segmentation error (centroid − truth) and the aiming error (tip − centroid).
 
-Report (``req.report_dir``, each file written atomically; a rerun replaces them):
+Report (:func:`report_dir`, each file written atomically; a rerun of the same name replaces
+them):
 ``report.md`` (tables, calibrations used), ``report.json`` (every number), PNG plots drawn with
 OpenCV (``string_grid_angles.png``, ``string_grid_distances.png``, ``string_grid_mip.png``,
 ``reversed_targeting.png``, ``direct_targeting.png``, ``gelatin_mip.png``).
@@ -173,6 +175,12 @@ class _Sub(JobContext):
 
 
 # --------------------------------------------------------------------------- the job
+def report_dir(storage_dir: Path | str, name: str) -> Path:
+    """``<storage_dir>/reports/<name>``: a request names its report, never a path (``name``
+    is a validated chunk, ``protocol.messages.Name``)."""
+    return Path(storage_dir) / "reports" / name
+
+
 def run_validation(
     ctx: JobContext,
     gj: GuidanceJobs,
@@ -189,7 +197,7 @@ def run_validation(
     q_ref = list(s.reference_q) if s.reference_q is not None else list(q_start)
     scene0 = world_truth.scene_name
     cal = _calibrations_used(gj, store)
-    out_dir = Path(req.report_dir)
+    out_dir = report_dir(gj.config.guidance.storage_dir, req.report or ctx.job.id)
     out_dir.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {
         "format": "trusbot.validation-report.v1",

@@ -14,6 +14,12 @@ the quick-stop controlwords itself, without waiting for the loop (safety 11).
 
 Robot modes (``RobotMode``): STARTING → DISABLED ⇄ ENABLED ⇄ MOVING/HOMING; any → STOPPED
 (stop, latched) or FAULT (latched); both left only by ``clear_fault`` (to DISABLED).
+
+A motion is accepted atomically (safety 16): every check runs first (goal, limits, planned
+duration), then, with the lock held so the loop cannot take a step, the motion is installed,
+the state right after is built and handed to the caller's ``accept`` (the service builds and
+validates its reply there); if ``accept`` raises, the motion is removed again before the lock
+is released, so no setpoint of it is ever sent and nothing is latched.
 """
 
 from __future__ import annotations
@@ -67,6 +73,10 @@ from protocol.messages import (
 )
 
 log = logging.getLogger(__name__)
+
+Accept = Callable[[RobotState, int, float], None]
+"""``accept(state, move_id, duration_s)``: called with the lock held once a motion is installed
+but before the loop can advance it; raising cancels the motion (nothing sent, nothing latched)."""
 
 EDS_PATH = Path(__file__).resolve().parents[2] / "simulators" / "cia402" / "trusbot_drive.eds"
 SYNC_COB_ID = 0x080
@@ -477,6 +487,11 @@ class RobotController:
                 self._set_mode(RobotMode.FAULT, message)
         self.events.emit("fault", message, source=source, code=code)
 
+    def report_error(self, where: str, exc: BaseException) -> None:
+        """Something of the service's own (the state publisher) found the robot's state in
+        doubt: FAULT, as for an exception in a library callback (safety 14)."""
+        self._library_error(where, exc)
+
     def _library_error(self, where: str, exc: BaseException) -> None:
         self._fault(
             where, None, f"exception in {where}: {type(exc).__name__}: {exc}", tag="library"
@@ -522,6 +537,45 @@ class RobotController:
             self.events.emit(
                 "state", f"{old.value} -> {mode.value}: {why}", old=old.value, new=mode.value
             )
+
+    def _install(self, m: Motion, mode: RobotMode, in_charge: str, why: str,
+                 accept: Accept | None) -> RobotState:
+        """Install motion ``m`` (lock held) and return the state right after; ``accept`` sees
+        that state first and may refuse it by raising, which leaves everything as it was (the
+        loop cannot run in between: it takes the same lock)."""
+        saved = (self._motion, self._mode, self._move_seq, self._last_step, self._commander,
+                 self._commander_seen)
+        old = self._mode
+        self._motion = m
+        self._mode = mode
+        self._move_seq = m.move_id
+        self._generation += 1
+        if m.trajectory is not None:
+            self._last_step = (self._setpoint.copy(), m.start)
+        self._take_charge(in_charge)
+        state = self._state_locked(m.start)
+        try:
+            if accept is not None:
+                duration = m.trajectory.duration_s if m.trajectory is not None else 0.0
+                accept(state, m.move_id, duration)
+        except BaseException:
+            (self._motion, self._mode, self._move_seq, self._last_step, self._commander,
+             self._commander_seen) = saved
+            self._generation += 1
+            raise
+        self.events.emit("state", f"{old.value} -> {mode.value}: {why}", old=old.value,
+                         new=mode.value)
+        return state
+
+    def abandon(self, move_id: int, why: str) -> bool:
+        """Stop motion ``move_id`` if it is still the current one (its reply could not be
+        sent: the caller does not know it started). Returns whether it was stopped."""
+        with self._lock:
+            m = self._motion
+        if m is None or m.move_id != move_id:
+            return False
+        self.stop(f"{m.client} ({why})")
+        return True
 
     _powered_since: float = 0.0
 
@@ -790,7 +844,16 @@ class RobotController:
         speed_scale: float,
         watchdog_s: float,
         for_client: str | None = None,
+        accept: Accept | None = None,
     ) -> tuple[RobotState, int, float]:
+        """Start an absolute move; returns (state right after, move id, planned duration).
+        Everything is checked before the motion exists (module docstring: ``accept``)."""
+        if not (math.isfinite(speed_scale) and 0.0 < speed_scale <= 1.0):
+            raise InvalidArgumentError(f"field 'speed_scale': {speed_scale!r} is not in (0, 1]",
+                                       {"field": "speed_scale"})
+        if not (math.isfinite(watchdog_s) and watchdog_s > 0.0):
+            raise InvalidArgumentError(f"field 'watchdog_s': {watchdog_s!r} is not a positive "
+                                       "duration", {"field": "watchdog_s"})
         goal = self._check_goal(client, "move_joints", q)  # safety 1
         with self._lock:
             in_charge = self._authorize_motion(client, for_client, "move")
@@ -810,24 +873,41 @@ class RobotController:
                 )
             v = np.array([ax.max_velocity for ax in self.axes]) * speed_scale
             a = np.array([ax.max_accel for ax in self.axes]) * speed_scale
-            traj = JointTrajectory(start, goal, v, a)
+            try:
+                traj = JointTrajectory(start, goal, v, a)
+            except ValueError as exc:  # limits scaled below what a float holds
+                raise OutOfLimitsError(f"field 'speed_scale': {exc}",
+                                       {"field": "speed_scale"}) from None
+            self._check_duration(traj.duration_s, speed_scale)
             now = time.monotonic()
-            self._move_seq += 1
-            self._motion = Motion(
-                self._move_seq, "move", goal, traj, now, client, watchdog_s, now + watchdog_s
-            )
-            self._last_step = (start.copy(), now)
-            self._take_charge(in_charge)
-            self._set_mode(RobotMode.MOVING, f"move {self._move_seq} by {client}")
-            state = self._state_locked(now)
+            move_id = self._move_seq + 1
+            m = Motion(move_id, "move", goal, traj, now, client, watchdog_s, now + watchdog_s)
+            state = self._install(m, RobotMode.MOVING, in_charge,
+                                  f"move {move_id} by {client}", accept)
         self.events.emit(
             "command",
-            f"move_joints {self._move_seq} by {client}",
+            f"move_joints {move_id} by {client}",
             client=client,
             goal=goal.tolist(),
             duration_s=traj.duration_s,
         )
-        return state, self._move_seq, traj.duration_s
+        return state, move_id, traj.duration_s
+
+    def _check_duration(self, duration_s: float, speed_scale: float) -> None:
+        """A move planned longer than ``loop.max_move_s`` is refused, naming the speed scale
+        that would fit (the duration scales as 1/speed_scale at most)."""
+        limit = self.config.loop.max_move_s
+        if math.isfinite(duration_s) and duration_s <= limit:
+            return
+        shown = f"{duration_s:.3g} s" if math.isfinite(duration_s) else "forever"
+        need = min(1.0, speed_scale * duration_s / limit) if math.isfinite(duration_s) else None
+        hint = f"; speed_scale >= {need:.3g} fits" if need is not None and need <= 1.0 else ""
+        raise OutOfLimitsError(
+            f"field 'speed_scale': at {speed_scale:g} the move would take {shown}, longer than "
+            f"the {limit:g} s limit (loop.max_move_s){hint}",
+            {"field": "speed_scale", "value": speed_scale, "limit_s": limit,
+             "duration_s": duration_s if math.isfinite(duration_s) else None},
+        )
 
     def move_pose(
         self,
@@ -836,6 +916,7 @@ class RobotController:
         speed_scale: float,
         watchdog_s: float,
         for_client: str | None = None,
+        accept: Accept | None = None,
     ) -> tuple[RobotState, int, float]:
         lower = tuple(ax.lower for ax in self.axes)
         upper = tuple(ax.upper for ax in self.axes)
@@ -847,15 +928,19 @@ class RobotController:
             raise OutOfLimitsError(
                 f"pose needs {exc}", {"field": "T_R_P", "joint": exc.joint}
             ) from None
-        except ValueError as exc:
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise InvalidArgumentError(f"field 'T_R_P': {exc}", {"field": "T_R_P"}) from None
         return self.move_joints(
-            client, [float(x) for x in q], speed_scale, watchdog_s, for_client
+            client, [float(x) for x in q], speed_scale, watchdog_s, for_client, accept
         )
 
     def home(
-        self, client: str, watchdog_s: float, for_client: str | None = None
+        self, client: str, watchdog_s: float, for_client: str | None = None,
+        accept: Accept | None = None,
     ) -> tuple[RobotState, int, float]:
+        if not (math.isfinite(watchdog_s) and watchdog_s > 0.0):
+            raise InvalidArgumentError(f"field 'watchdog_s': {watchdog_s!r} is not a positive "
+                                       "duration", {"field": "watchdog_s"})
         moving_methods = [
             ax.name for ax in self.axes if self._joint_cfg(ax.name).homing_method in (17, 18)
         ]
@@ -868,10 +953,9 @@ class RobotController:
                     "moves the guide",
                     {"interlock": "needle_inserted"},
                 )
-            self._move_seq += 1
             now = time.monotonic()
             m = Motion(
-                self._move_seq,
+                self._move_seq + 1,
                 "home",
                 np.zeros(len(self.axes)),
                 None,
@@ -880,10 +964,8 @@ class RobotController:
                 watchdog_s,
                 now + watchdog_s,
             )
-            self._motion = m
-            self._take_charge(in_charge)
-            self._set_mode(RobotMode.HOMING, f"home {m.move_id} by {client}")
-            state = self._state_locked(now)
+            state = self._install(m, RobotMode.HOMING, in_charge,
+                                  f"home {m.move_id} by {client}", accept)
         self.events.emit("command", f"home {m.move_id} by {client}", client=client)
         threading.Thread(target=self._homing, args=(m,), name="homing", daemon=True).start()
         return state, m.move_id, 0.0

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 from contextlib import ExitStack
+from dataclasses import dataclass
 from types import FrameType
 
 import zenoh
@@ -22,6 +23,8 @@ from zenoh import ext as zext
 
 from daemon.audit import AuditLog
 from daemon.config import RobotConfig
+from daemon.endpoints import open_service_session
+from daemon.limits import request_limits
 from daemon.robot.controller import RobotController
 from daemon.robot.events import EventSink
 from daemon.rpc import Command, CommandServer, Encoded
@@ -40,9 +43,39 @@ from protocol.messages import (
     TakeControlRequest,
 )
 from protocol.presence import watch_presence
-from protocol.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Started(Encoded):
+    """The encoded reply of a command that started motion ``move_id``."""
+
+    move_id: int = 0
+
+
+class _Reply:
+    """Builds, encodes and validates a motion's reply inside the controller's ``accept``
+    (before the motion can take a step): a reply that would not be valid (an infinite
+    duration...) refuses the motion instead of following it."""
+
+    def __init__(self, command: str, message: str) -> None:
+        self.command = command
+        self.message = message
+        self.started: Started | None = None
+
+    def accept(self, state: RobotState, move_id: int, duration_s: float) -> None:
+        reply = CommandReply(command=self.command, message=self.message, state=state,
+                             move_id=move_id, duration_s=duration_s)
+        data = encode(reply)
+        CommandReply.model_validate_json(data)  # the state inside was built unvalidated
+        self.started = Started(data, encoding_of(CommandReply), move_id)
+
+    def reply(self) -> Started:
+        if self.started is None:
+            raise RuntimeError(f"{self.command}: the motion was started without its reply")
+        return self.started
+
 
 
 class RobotService:
@@ -67,7 +100,7 @@ class RobotService:
     def _open(self) -> None:
         cfg = self.config
         _raise_priority()
-        self.session = self._stack.enter_context(open_session(cfg.zenoh, check="robot service"))
+        self.session = self._stack.enter_context(open_service_session(cfg.zenoh, "robot service"))
         session = self.session
         event_pub = session.declare_publisher(self.keys.robot_event, encoding=encoding_of(Event))
         self._stack.callback(event_pub.undeclare)
@@ -78,7 +111,8 @@ class RobotService:
         self._stack.callback(ctrl.close)
         ctrl.start()
         commands = self._commands(ctrl)
-        server = CommandServer(session, commands, on_error=self._rejected)
+        server = CommandServer(session, commands, on_error=self._rejected,
+                               limits=request_limits(cfg))
         self.server = server
         server.add_catch_all(
             self.keys.robot_cmd_base("x").rsplit("/", 1)[0] + "/**", {c.key for c in commands}
@@ -130,7 +164,18 @@ class RobotService:
             if ctrl is None:
                 continue
             try:
-                self._state_pub.put(encode(ctrl.state()))
+                data = encode(ctrl.state())
+            except Exception:
+                log.exception("state encoding failed")
+                continue
+            try:
+                RobotState.model_validate_json(data)  # robot/state always keeps its contract
+            except ValueError as exc:
+                log.error("robot state breaks its model, not published: %s", exc)
+                ctrl.report_error("state publisher", exc)
+                continue
+            try:
+                self._state_pub.put(data)
             except Exception:
                 log.exception("state publish failed")
 
@@ -163,21 +208,26 @@ class RobotService:
         def clear_fault(r: EmptyRequest) -> CommandReply:
             return reply("clear_fault", ctrl.clear_fault(r.client), "cleared")
 
-        def home(r: HomeRequest) -> CommandReply:
-            st, mid, dur = ctrl.home(r.client, r.watchdog_s, r.for_client)
-            return reply("home", st, "homing started", mid, dur)
+        def home(r: HomeRequest) -> Started:
+            out = _Reply("home", "homing started")
+            ctrl.home(r.client, r.watchdog_s, r.for_client, accept=out.accept)
+            return out.reply()
 
-        def move_joints(r: MoveJointsRequest) -> CommandReply:
-            st, mid, dur = ctrl.move_joints(
-                r.client, list(r.q), r.speed_scale, r.watchdog_s, r.for_client
-            )
-            return reply("move_joints", st, "moving", mid, dur)
+        def move_joints(r: MoveJointsRequest) -> Started:
+            out = _Reply("move_joints", "moving")
+            ctrl.move_joints(r.client, list(r.q), r.speed_scale, r.watchdog_s, r.for_client,
+                             accept=out.accept)
+            return out.reply()
 
-        def move_pose(r: MovePoseRequest) -> CommandReply:
-            st, mid, dur = ctrl.move_pose(
-                r.client, [list(x) for x in r.T_R_P], r.speed_scale, r.watchdog_s, r.for_client
-            )
-            return reply("move_pose", st, "moving", mid, dur)
+        def move_pose(r: MovePoseRequest) -> Started:
+            out = _Reply("move_pose", "moving")
+            ctrl.move_pose(r.client, [list(x) for x in r.T_R_P], r.speed_scale, r.watchdog_s,
+                           r.for_client, accept=out.accept)
+            return out.reply()
+
+        def abandon(started: object) -> None:  # its reply could not be sent
+            if isinstance(started, Started):
+                ctrl.abandon(started.move_id, "its reply could not be sent")
 
         def set_interlock(r: SetInterlockRequest) -> CommandReply:
             return reply("set_interlock", ctrl.set_interlock(r.client, r.needle_inserted))
@@ -199,13 +249,13 @@ class RobotService:
             Command(k("disable"), EmptyRequest, disable),
             Command(k("stop"), EmptyRequest, stop),
             Command(k("clear_fault"), EmptyRequest, clear_fault),
-            Command(k("home"), HomeRequest, home),
-            Command(k("move_joints"), MoveJointsRequest, move_joints),
-            Command(k("move_pose"), MovePoseRequest, move_pose),
+            Command(k("home"), HomeRequest, home, abandon),
+            Command(k("move_joints"), MoveJointsRequest, move_joints, abandon),
+            Command(k("move_pose"), MovePoseRequest, move_pose, abandon),
             Command(k("set_interlock"), SetInterlockRequest, set_interlock),
             Command(k("take_control"), TakeControlRequest, take_control),
         ]
-        return [Command(c.key, c.request_model, touched(c.fn)) for c in commands]
+        return [Command(c.key, c.request_model, touched(c.fn), c.undo) for c in commands]
 
     def wait(self) -> None:
         self._stop.wait()
@@ -232,14 +282,14 @@ def _raise_priority(niceness: int = -10) -> None:
         log.info("could not raise the process priority (%s); running at normal priority", exc)
 
 
-def run_until_signal(*contexts: object) -> None:
-    """Block until SIGINT or SIGTERM."""
+def run_until_signal(*signals: signal.Signals) -> None:
+    """Block until one of ``signals`` (default SIGINT and SIGTERM) arrives."""
     done = threading.Event()
 
     def handler(signum: int, frame: FrameType | None) -> None:
         done.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for sig in signals or (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
     sys.setswitchinterval(0.001)
     done.wait()

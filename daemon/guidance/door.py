@@ -1,0 +1,163 @@
+"""The guidance service's door: a job request is checked in full before a job id is returned
+(DESIGN.md safety 16) — no other job running, the robot enabled and homed, the scanner's
+settings, the calibrations it needs and the plan it implies (scan poses within the joints'
+limits, step and voxel counts, targeting reachability). What is refused here has moved
+nothing and latched nothing; a job that fails after acceptance fails for a reason only the
+run itself could find (a frame without the line, a drive fault), and stops the robot.
+
+The request models already refused what their fields and the robot's configuration alone rule
+out (``protocol.limits``); what is left here needs the robot's current state, the stored
+calibrations or the scanner.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from calib.kinematics import JointLimitError
+from calib.targeting import UnreachableTargetError, solve_targeting
+from daemon.config import RobotConfig
+from daemon.guidance.jobs import JobRunner
+from daemon.guidance.scan_job import GuidanceJobs
+from protocol.client import RobotClient
+from protocol.codec import door_refusal
+from protocol.errors import (
+    BusyError,
+    InvalidArgumentError,
+    NotPermittedError,
+    OutOfLimitsError,
+    WrongStateError,
+)
+from protocol.limits import RequestLimits
+from protocol.messages import (
+    CalibrateNeedleRequest,
+    RobotMode,
+    RobotState,
+    ScanRequest,
+    TargetRequest,
+)
+
+
+def require_idle(jobs: JobRunner) -> None:
+    """One job at a time (one robot): refused before anything else is looked at."""
+    busy = jobs.running()
+    if busy is not None:
+        raise BusyError(f"job {busy.id} ({busy.kind}) is running; cancel it or wait",
+                        {"job_id": busy.id})
+
+
+def require_ready(robot: RobotClient, what: str, client: str,
+                  ready: bool = True) -> RobotState:
+    """The robot's state, refused when ``client`` may not start a job (someone else commands
+    the robot) or, with ``ready``, when it is not enabled and homed as a moving job needs."""
+    st = robot.state()
+    if st.commander is not None and st.commander != client:
+        raise NotPermittedError(
+            f"cannot start {what}: the robot is commanded by {st.commander!r}; "
+            "take_control first (it is logged)",
+            {"commander": st.commander, "client": client},
+        )
+    if ready and (st.mode is not RobotMode.ENABLED or not st.homed):
+        raise WrongStateError(
+            f"{what} needs the robot enabled and homed (it is {st.mode.value}"
+            f"{'' if st.homed else ', not homed'})",
+            {"mode": st.mode.value, "homed": st.homed},
+        )
+    return st
+
+
+def depth_settings(config: RobotConfig, sim_world: Any) -> tuple[float, ...]:
+    """The scanner's depth settings (mm): the simulated probe's, or the one configured for a
+    real scanner (set by hand on it)."""
+    probe = getattr(sim_world, "probe", None)
+    depths = getattr(probe, "depths", None)
+    if depths:
+        return tuple(sorted(float(d) for d in depths))
+    return (float(config.guidance.grabber.depth_mm),)
+
+
+def check_depth(field: str, depth_mm: float, settings: Sequence[float]) -> None:
+    if float(depth_mm) not in settings:
+        raise InvalidArgumentError(
+            f"field '{field}': {depth_mm:g} mm is not a depth setting of this scanner "
+            f"(it has {', '.join(f'{d:g}' for d in settings)} mm)",
+            {"field": field, "value": depth_mm, "settings": list(settings)},
+        )
+
+
+def check_probe_depths(depth_mm: float | None, second_depth_mm: float | None,
+                       current_mm: float, settings: Sequence[float], drivable: bool) -> None:
+    """calibrate_probe's depths: each a setting of the scanner; on a scanner set by hand the
+    first must be the current one (a second one is then skipped: the CAD isocenter)."""
+    depth = current_mm if depth_mm is None else depth_mm
+    check_depth("depth_mm", depth, settings)
+    if not drivable and depth != current_mm:
+        raise InvalidArgumentError(
+            f"field 'depth_mm': this scanner's depth is set by hand ({current_mm:g} mm); set it "
+            "on the scanner and in [guidance.grabber]", {"field": "depth_mm"})
+    if second_depth_mm is not None and drivable:
+        check_depth("second_depth_mm", second_depth_mm, settings)
+        if second_depth_mm == depth:
+            raise InvalidArgumentError(
+                f"field 'second_depth_mm' must differ from the depth in use ({depth:g} mm)",
+                {"field": "second_depth_mm"})
+
+
+def check_scanner(depth_mm: float | None, gain_db: float | None, settings: Sequence[float],
+                  config: RobotConfig, drivable: bool) -> None:
+    """calibrate_handeye's scanner settings: a depth the scanner has; on a scanner set by
+    hand, only its configured depth and gain."""
+    if depth_mm is not None:
+        check_depth("depth_mm", depth_mm, settings)
+    if drivable:
+        return
+    g = config.guidance.grabber
+    for name, want, have in (("depth_mm", depth_mm, g.depth_mm), ("gain_db", gain_db, g.gain_db)):
+        if want is not None and want != have:
+            raise InvalidArgumentError(
+                f"field '{name}': this scanner's settings are set by hand ({have:g}); set it "
+                "on the scanner and in [guidance.grabber]", {"field": name})
+
+
+def check_needle(gj: GuidanceJobs, req: CalibrateNeedleRequest, q0: list[float],
+                 limits: RequestLimits) -> None:
+    """The stylet sweep (rz ± sweep_deg about the current rz) within rz's limits, and its
+    volume within bounds."""
+    rz = math.degrees(q0[2])
+    try:
+        scan = ScanRequest.model_validate(
+            {"kind": "rotary", "start": rz - req.sweep_deg, "stop": rz + req.sweep_deg,
+             "step": req.step_deg, "spacing_mm": req.spacing_mm},
+            context={"limits": limits})
+    except ValidationError as exc:
+        err = door_refusal(ScanRequest, exc)
+        raise type(err)(
+            f"field 'sweep_deg': ±{req.sweep_deg:g} deg about rz = {rz:.2f} deg: "
+            f"{err.message.removeprefix('invalid ScanRequest: ')}",
+            {**err.details, "field": "sweep_deg", "fields": ["sweep_deg"]},
+        ) from None
+    gj.plan_scan(scan, q0)
+
+
+def check_target(gj: GuidanceJobs, req: TargetRequest, q0: list[float]) -> None:
+    """The target's point (a voxel inside its scan), the active guide, and a targeting
+    solution within the joints' limits from the current joints."""
+    p = gj.target_point(req)
+    guide, _guide_id = gj.active_guide()
+    try:
+        solve_targeting(p, guide, gj.kin, q0, limits=gj._joint_limits(),
+                        needle_length_mm=req.needle_length_mm, mode=req.mode)
+    except UnreachableTargetError as exc:
+        text = str(exc) if "unreachable" in str(exc) else f"target unreachable: {exc}"
+        raise OutOfLimitsError(text,
+                               {"field": "target", "distance_mm": exc.distance_mm}) from None
+    except JointLimitError as exc:
+        raise OutOfLimitsError(f"target needs {exc}",
+                               {"field": "target", "joint": exc.joint}) from None
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise InvalidArgumentError(f"target: {exc}", {"field": "target"}) from None
