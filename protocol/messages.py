@@ -350,7 +350,9 @@ class CalibrateProbeRequest(Request):
     second_depth_mm: DepthMm | None = 80.0
     """A second depth setting for the isocenter (eq. 3-4); None: use the CAD isocenter."""
     n_dual: Annotated[int, Field(ge=0, le=50)] = 4
-    max_incidence_deg: Annotated[float, Field(ge=1.0, lt=60.0, allow_inf_nan=False)] = 20.0
+    max_incidence_deg: Annotated[float, Field(ge=5.0, lt=60.0, allow_inf_nan=False)] = 20.0
+    """Largest angle between the beam and the plane's normal; below 5° the calibration
+    workspace holds too few poses to observe the calibration."""
     speed_scale: SpeedScale = 1.0
     seed: Annotated[int, Field(ge=0, le=2**31)] = 0
 

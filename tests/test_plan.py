@@ -56,7 +56,7 @@ def test_plan_errors_name_the_step_and_the_field() -> None:
         }
     )
     assert msgs == [
-        "step 2 (scan), field 'step': Input should be greater than 0",
+        "step 2 (scan), field 'step': Input should be greater than or equal to 0.001",
         "step 3 (wait), field 'seconds': Field required",
         "step 4 (jump), field 'do': 'do' must be one of move, scan, calibrate_probe, "
         "calibrate_needle, target, calibrate_handeye, wait, scene, interlock",

@@ -71,6 +71,7 @@ from protocol.messages import (
     VolumeReply,
     VolumeRequest,
 )
+from workstation.commands import BROWSER_COMMANDS, check_args
 from workstation.geometry import AXES, VolumeView, calibration_summary
 
 log = logging.getLogger(__name__)
@@ -669,6 +670,13 @@ class Connection:
             self.queue({"t": "error", "id": cid, "command": name, "code": "invalid_argument",
                         "message": "args must be an object"})
             return
+        if name in BROWSER_COMMANDS:  # arguments checked before anything is called
+            try:
+                args = check_args(name, args)
+            except InvalidArgumentError as exc:
+                self.queue({"t": "error", "id": cid, "command": name,
+                            "code": exc.code.value, "message": exc.message})
+                return
         if name == "stop":
             self.hub.spawn(self._run(cid, name, _cmd_stop, args, stop=True))
         elif name in COMMANDS:

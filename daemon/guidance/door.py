@@ -18,12 +18,14 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
+from pydantic_core import PydanticCustomError
 
 from calib.kinematics import JointLimitError
 from calib.targeting import UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
 from daemon.guidance.jobs import JobRunner
 from daemon.guidance.scan_job import GuidanceJobs
+from daemon.guidance.validate_job import TABLE_I_ORIENTATIONS_DEG, ValidationSettings
 from protocol.client import RobotClient
 from protocol.codec import door_refusal
 from protocol.errors import (
@@ -40,6 +42,7 @@ from protocol.messages import (
     RobotState,
     ScanRequest,
     TargetRequest,
+    ValidateRequest,
 )
 
 
@@ -124,24 +127,53 @@ def check_scanner(depth_mm: float | None, gain_db: float | None, settings: Seque
                 "on the scanner and in [guidance.grabber]", {"field": name})
 
 
+def _sweep_about(gj: GuidanceJobs, rz_deg: float, half_deg: float, step_deg: float,
+                 spacing_mm: float, q0: list[float], limits: RequestLimits,
+                 field: str, what: str) -> None:
+    """A rotary sweep rz ± ``half_deg`` from ``q0``: within rz's limits, its volume bounded."""
+    try:
+        scan = ScanRequest.model_validate(
+            {"kind": "rotary", "start": rz_deg - half_deg, "stop": rz_deg + half_deg,
+             "step": step_deg, "spacing_mm": spacing_mm}, context={"limits": limits})
+    except ValidationError as exc:
+        err = door_refusal(ScanRequest, exc)
+        raise type(err)(
+            f"field '{field}': {what} (±{half_deg:g} deg about rz = {rz_deg:.2f} deg): "
+            f"{err.message.removeprefix('invalid ScanRequest: ')}",
+            {**err.details, "field": field, "fields": [field]},
+        ) from None
+    gj.plan_scan(scan, q0)
+
+
 def check_needle(gj: GuidanceJobs, req: CalibrateNeedleRequest, q0: list[float],
                  limits: RequestLimits) -> None:
     """The stylet sweep (rz ± sweep_deg about the current rz) within rz's limits, and its
     volume within bounds."""
-    rz = math.degrees(q0[2])
-    try:
-        scan = ScanRequest.model_validate(
-            {"kind": "rotary", "start": rz - req.sweep_deg, "stop": rz + req.sweep_deg,
-             "step": req.step_deg, "spacing_mm": req.spacing_mm},
-            context={"limits": limits})
-    except ValidationError as exc:
-        err = door_refusal(ScanRequest, exc)
-        raise type(err)(
-            f"field 'sweep_deg': ±{req.sweep_deg:g} deg about rz = {rz:.2f} deg: "
-            f"{err.message.removeprefix('invalid ScanRequest: ')}",
-            {**err.details, "field": "sweep_deg", "fields": ["sweep_deg"]},
-        ) from None
-    gj.plan_scan(scan, q0)
+    _sweep_about(gj, math.degrees(q0[2]), req.sweep_deg, req.step_deg, req.spacing_mm, q0,
+                 limits, "sweep_deg", "the stylet sweep")
+
+
+def check_validation(gj: GuidanceJobs, req: ValidateRequest, q0: list[float],
+                     limits: RequestLimits) -> None:
+    """The poses the experiments visit from the reference pose (the current joints): the
+    string grid's and the gelatin's rotary scans, Table I's orientations."""
+    s = ValidationSettings()
+    q_ref = list(s.reference_q) if s.reference_q is not None else list(q0)
+    for name in dict.fromkeys(req.experiments):
+        if name in ("string_grid", "direct"):
+            _sweep_about(gj, math.degrees(q_ref[2]), s.scan_half_range_deg, s.scan_step_deg,
+                         s.spacing_mm, q_ref, limits, "experiments",
+                         f"the {name} experiment's scan")
+        elif name == "reversed":
+            for ry, rx, rz in TABLE_I_ORIENTATIONS_DEG:
+                q = [math.radians(ry), math.radians(rx), math.radians(rz), float(q_ref[3])]
+                try:
+                    limits.check_q(q)
+                except PydanticCustomError as exc:
+                    raise OutOfLimitsError(
+                        f"field 'experiments': the reversed experiment's orientation "
+                        f"({ry:g}, {rx:g}, {rz:g}) deg: {exc.message()}",
+                        {"field": "experiments"}) from None
 
 
 def check_target(gj: GuidanceJobs, req: TargetRequest, q0: list[float]) -> None:

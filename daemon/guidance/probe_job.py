@@ -250,12 +250,14 @@ class ProbeCalibrationJob:
                 max_incidence_rad=math.radians(req.max_incidence_deg),
                 seed=req.seed,
             )
+        # the plan depends on where the rig was measured (the prior plane), not on the request
+        # alone: a runtime condition (the request itself was checked at the door)
         except UnobservableError as exc:
-            raise InvalidArgumentError(
+            raise WrongStateError(
                 f"no observable pose plan: {exc}", {"parameters": list(exc.parameters)}
             ) from None
         except ProbeCalibrationError as exc:
-            raise InvalidArgumentError(f"pose planning failed: {exc}") from None
+            raise WrongStateError(f"pose planning failed: {exc}") from None
         obs: list[LineObservation] = []
         missed: list[int] = []
         n = len(plan.q)

@@ -329,9 +329,10 @@ class GuidanceService:
                 raise NotFoundError("validate runs the paper's experiments on the simulated "
                                     "world: start the services with --sim")
             gj = scan_jobs("validate", r.client)
-            self._door("validate", r.client)
+            q0 = self._door("validate", r.client)
             slice_calibration(self.store, self.current_depth())
             gj.active_guide()
+            door.check_validation(gj, r, q0, self.limits)  # the experiments' poses
             world = self.sim_world
             started = self.jobs.start(
                 "validate", lambda ctx: run_validation(ctx, gj, self.store, world, r), r.client)
