@@ -11,8 +11,15 @@
   more than one loop period before each query, so every state reply is built afresh.
 * ``loop_jitter_ms``: |period − nominal| p50/p99/max of the control loop while moving, at
   100 Hz and 250 Hz.
+* ``overruns_under_clients``: control-loop overruns during a scan-like sequence of 16 rz moves
+  while N clients (0, 20, 50; in a process of their own) query ``state`` back to back; the
+  0-client run is the baseline of the same run (goal: 0 with 20 clients). Also the state
+  queries served per second and the commander's own polls turned away ``busy``.
+* ``state_query_cpu_us``: the service process's CPU per ``state`` query under 20 pollers,
+  through the command server (daemon/rpc.py) and, as the baseline of the same run, through a
+  bare zenoh queryable answering in its callback (zenoh's own share).
 
-Run: ``uv run python bench/robot.py [--stops 40]``.
+Run: ``uv run python bench/robot.py [--stops 40] [--clients 0,20,50]``.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.state_load import overruns_under_clients, rpc_cpu_per_query
 from daemon.audit import read_audit
 from daemon.config import RobotConfig, default_sim_config
 from daemon.robot.service import RobotService
@@ -267,6 +275,7 @@ def main() -> None:
     ap.add_argument("--stops", type=int, default=40)
     ap.add_argument("--losses", type=int, default=8)
     ap.add_argument("--rpcs", type=int, default=300)
+    ap.add_argument("--clients", default="0,20,50", help="state pollers per load run")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -280,9 +289,19 @@ def main() -> None:
                 "stop_latency_ms": stop_latency(rig, args.stops),
                 "drive_loss_detect_ms": drive_loss(rig, args.losses),
             }
+            ctrl = rig.service.controller
+            assert ctrl is not None
+            result["overruns_under_clients"] = [
+                overruns_under_clients(rig.client, ctrl, f"tcp/127.0.0.1:{rig.port}", int(n))
+                for n in args.clients.split(",")
+            ]
         finally:
             rig.close()
         result["loop_jitter_ms"] = [loop_jitter(tmp, 100.0), loop_jitter(tmp, 250.0)]
+    result["state_query_cpu_us"] = {
+        "command_server": rpc_cpu_per_query(raw=False),
+        "bare_zenoh_baseline": rpc_cpu_per_query(raw=True),
+    }
     print(json.dumps(result))
 
 

@@ -48,6 +48,7 @@ from protocol.messages import ErrorReply
 log = logging.getLogger(__name__)
 
 QUEUE_DEPTH = 32
+_CACHE = 256
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,13 @@ class Command:
     fn: Callable[[Any], BaseModel | Encoded]
     undo: Callable[[BaseModel | Encoded], None] | None = None
     """Cancels what ``fn`` started when its reply could not be sent."""
+    queue_depth: int = QUEUE_DEPTH
+    """Queries waiting beyond this get ``busy`` at once."""
+    polled: bool = False
+    """A cheap read-only command that many clients poll (``state``): its queries wait in a
+    zenoh ring channel of ``queue_depth`` (FIFO; the oldest is dropped, unanswered, beyond
+    that) read by the worker, instead of passing through a Python callback on zenoh's
+    thread: a third of the service's CPU per query and no GIL taken on zenoh's threads."""
 
 
 class CommandServer:
@@ -84,20 +92,31 @@ class CommandServer:
         self._on_error = on_error
         self._limits = limits
         self._stop = threading.Event()
-        self._queryables: list[zenoh.Queryable[None]] = []
+        self._queryables: list[zenoh.Queryable[Any]] = []
         self._threads: list[threading.Thread] = []
         self._busy_q: queue.Queue[zenoh.Query] = queue.Queue()
+        self._decoded: dict[tuple[str, bytes | None, str], BaseModel] = {}
         self.arrivals: dict[str, float] = {}
         """Wall time at which the last query for each key arrived (for latency measurements)."""
         for cmd in commands:
-            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
+            name = f"cmd-{cmd.key.rsplit('/', 1)[-1]}"
+            if cmd.polled:
+                qa = session.declare_queryable(
+                    cmd.key + "/*", zenoh.handlers.RingChannel(cmd.queue_depth), complete=True)
+                self._queryables.append(qa)
+                t = threading.Thread(target=self._serve_channel, args=(cmd, qa.handler),
+                                     name=name, daemon=True)
+                t.start()
+                self._threads.append(t)
+                continue
+            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=cmd.queue_depth)
             self._queryables.append(
                 session.declare_queryable(cmd.key + "/*", self._enqueue(q), complete=True)
             )
             t = threading.Thread(
                 target=self._serve,
                 args=(cmd, q),
-                name=f"cmd-{cmd.key.rsplit('/', 1)[-1]}",
+                name=name,
                 daemon=True,
             )
             t.start()
@@ -139,7 +158,22 @@ class CommandServer:
             self._reply_error(query, err)
 
         q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
-        self._queryables.append(self._session.declare_queryable(pattern, self._enqueue(q)))
+        enqueue = self._enqueue(q)
+        names = {k[len(prefix):] for k in known if k.startswith(prefix)}
+
+        def unknown_only(query: zenoh.Query) -> None:
+            # This queryable also receives every known command's query (a session hands a
+            # query to each of its matching queryables): let those go here, on zenoh's thread,
+            # for the price of a split, instead of queueing them for a worker. (Under 20 state
+            # pollers this thread's share of the GIL was the size of the state worker's.)
+            key = str(query.key_expr)
+            name, _, _user = key[len(prefix):].partition("/") if key.startswith(prefix) else (
+                "", "", "")
+            if name in names and caller_of(key, prefix + name) is not None:
+                return
+            enqueue(query)
+
+        self._queryables.append(self._session.declare_queryable(pattern, unknown_only))
         t = threading.Thread(target=self._drain, args=(q, serve), name="cmd-unknown", daemon=True)
         t.start()
         self._threads.append(t)
@@ -186,6 +220,31 @@ class CommandServer:
             with query:
                 self._answer(cmd, query)
 
+    def _request(self, cmd: Command, payload: bytes | None, user: str) -> BaseModel:
+        """The decoded request as sent by ``user``. A ``polled`` command's pollers send the
+        same few bytes again and again: their requests (frozen models) are kept, up to
+        ``_CACHE`` of them, so a poll is not parsed anew."""
+        if not cmd.polled:
+            return _as_caller(decode(payload, cmd.request_model, limits=self._limits), user)
+        key = (cmd.key, payload, user)
+        hit = self._decoded.get(key)
+        if hit is None:
+            hit = _as_caller(decode(payload, cmd.request_model, limits=self._limits), user)
+            if len(self._decoded) >= _CACHE:
+                self._decoded.clear()
+            self._decoded[key] = hit
+        return hit
+
+    def _serve_channel(self, cmd: Command, handler: Any) -> None:
+        """The worker of a ``polled`` command: until its queryable is undeclared."""
+        while True:
+            try:
+                query = handler.recv()
+            except zenoh.ZError:  # the channel closed: undeclared
+                return
+            with query:
+                self._answer(cmd, query)
+
     def _answer(self, cmd: Command, query: zenoh.Query) -> None:
         selector = str(query.key_expr)
         try:
@@ -197,8 +256,7 @@ class CommandServer:
                     {"field": "key_expr", "selector": selector},
                 )
             payload = query.payload.to_bytes() if query.payload is not None else None
-            request = decode(payload, cmd.request_model, limits=self._limits)
-            request = _as_caller(request, user)
+            request = self._request(cmd, payload, user)
             reply = cmd.fn(request)
         except TrusbotError as err:
             if self._on_error is not None:
@@ -213,10 +271,10 @@ class CommandServer:
             self._reply_error(query, internal)
             return
         try:
-            if isinstance(reply, Encoded):
-                query.reply(selector, reply.data, encoding=reply.encoding)
+            if isinstance(reply, Encoded):  # on the query's own key, already parsed
+                query.reply(query.key_expr, reply.data, encoding=reply.encoding)
             else:
-                query.reply(selector, encode(reply), encoding=encoding_of(reply))
+                query.reply(query.key_expr, encode(reply), encoding=encoding_of(reply))
         except Exception:
             log.exception("reply to %s could not be sent", selector)
             if cmd.undo is not None:

@@ -46,6 +46,10 @@ from protocol.presence import watch_presence
 
 log = logging.getLogger(__name__)
 
+STATE_QUEUE_DEPTH = 256
+"""``state`` queries waiting at most (daemon/rpc.py, ``polled``): every client waits for its
+reply before its next query, so this many concurrent pollers are all served."""
+
 
 @dataclass(frozen=True)
 class Started(Encoded):
@@ -193,8 +197,8 @@ class RobotService:
                 command=name, message=msg, state=st, move_id=move_id, duration_s=duration_s
             )
 
-        def state(r: EmptyRequest) -> Encoded:
-            return Encoded(ctrl.state_reply_json(r.client), encoding_of(CommandReply))
+        def state(r: EmptyRequest) -> Encoded:  # `touched` below has renewed the watchdog
+            return Encoded(ctrl.state_reply_json(), encoding_of(CommandReply))
 
         def enable(r: EmptyRequest) -> CommandReply:
             return reply("enable", ctrl.enable(r.client), "enabled")
@@ -244,7 +248,7 @@ class RobotService:
             return run
 
         commands = [
-            Command(k("state"), EmptyRequest, state),
+            Command(k("state"), EmptyRequest, state, queue_depth=STATE_QUEUE_DEPTH, polled=True),
             Command(k("enable"), EmptyRequest, enable),
             Command(k("disable"), EmptyRequest, disable),
             Command(k("stop"), EmptyRequest, stop),
@@ -255,7 +259,8 @@ class RobotService:
             Command(k("set_interlock"), SetInterlockRequest, set_interlock),
             Command(k("take_control"), TakeControlRequest, take_control),
         ]
-        return [Command(c.key, c.request_model, touched(c.fn), c.undo) for c in commands]
+        return [Command(c.key, c.request_model, touched(c.fn), c.undo, c.queue_depth, c.polled)
+                for c in commands]
 
     def wait(self) -> None:
         self._stop.wait()
