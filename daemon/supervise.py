@@ -5,6 +5,9 @@
   if ``up`` is already gone (the window between its start and that call). A SIGKILLed ``up``
   therefore leaves no process behind: its robot service went with it (the drives quick-stop on
   the master's missing heartbeat, safety 5), and so do its children.
+* **Priority**: the robot service raises ``up``'s priority for its control loop; a child
+  (image rendering, reconstruction, web serving) goes back to an ordinary one, so that the
+  loop never waits for it.
 * **Process group**: each child leads a process group of its own, so a terminal's Ctrl-C reaches
   ``up`` alone, which then ends its children in order (SIGTERM to the group, SIGKILL after a
   grace period); anything a child started goes with it.
@@ -41,7 +44,8 @@ CHILD_DIED_EXIT = 3
 
 def become_child(parent_pid: int) -> None:
     """First thing in a child of ``up``: die with the parent, lead a process group of its own,
-    leave Ctrl-C to the parent (it ends the children with SIGTERM)."""
+    run at an ordinary priority, leave Ctrl-C to the parent (it ends the children with
+    SIGTERM)."""
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
@@ -53,6 +57,9 @@ def become_child(parent_pid: int) -> None:
         os._exit(1)
     with contextlib.suppress(OSError):
         os.setpgid(0, 0)
+    with contextlib.suppress(OSError):  # back to an ordinary process's priority
+        if os.getpriority(os.PRIO_PROCESS, 0) < 0:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
