@@ -900,8 +900,10 @@ class RobotController:
         if math.isfinite(duration_s) and duration_s <= limit:
             return
         shown = f"{duration_s:.3g} s" if math.isfinite(duration_s) else "forever"
-        need = min(1.0, speed_scale * duration_s / limit) if math.isfinite(duration_s) else None
-        hint = f"; speed_scale >= {need:.3g} fits" if need is not None and need <= 1.0 else ""
+        # the duration scales as 1/speed_scale but for the ramps (v/a, unchanged): 2 % spare
+        need = 1.02 * speed_scale * duration_s / limit if math.isfinite(duration_s) else None
+        hint = (f"; speed_scale >= {math.ceil(need * 1000) / 1000:g} fits"
+                if need is not None and need <= 1.0 else "")
         raise OutOfLimitsError(
             f"field 'speed_scale': at {speed_scale:g} the move would take {shown}, longer than "
             f"the {limit:g} s limit (loop.max_move_s){hint}",
