@@ -18,7 +18,7 @@ from calib.transforms import pose_difference
 from daemon.guidance.probe_job import ProbeObservations, cad_T_P_I, solve_observations
 from daemon.guidance.store import CalibrationStore
 from protocol.client import call
-from protocol.errors import InvalidArgumentError, NotFoundError
+from protocol.errors import InvalidArgumentError, NotFoundError, WrongStateError
 from protocol.keys import Keys
 from protocol.messages import (
     CalibrateProbeRequest,
@@ -128,14 +128,14 @@ def test_cancel_stops_the_job_and_the_robot(rig: StackRig) -> None:
 
 
 def test_calibrate_needs_an_enabled_homed_robot(channel: str, tmp_path: Path) -> None:
+    """Refused at the door (safety 16): no job, and the robot left DISABLED, not STOPPED."""
     with StackRig(channel, tmp_path) as rig:
-        r = call(
-            rig.session, K.guidance_cmd("calibrate_probe", ME), CalibrateProbeRequest(), JobReply,
-            5.0,
-        )
-        st = _wait_job(rig, r.job.progress.job_id, 10.0)
-        assert st.progress.state is JobState.FAILED
-        assert st.error is not None and "homed" in st.error.message
+        with pytest.raises(WrongStateError, match="homed"):
+            call(rig.session, K.guidance_cmd("calibrate_probe", ME), CalibrateProbeRequest(),
+                 JobReply, 5.0)
+        jobs = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0)
+        assert jobs.jobs == []
+        assert rig.robot.state().mode is RobotMode.DISABLED
 
 
 def test_store_never_overwrites_and_use_switches(tmp_path: Path) -> None:
