@@ -126,15 +126,8 @@ def guidance_requests(tmp: Path, n: int) -> list[Outcome]:
     (tmp / "stack").mkdir()
     with StackRig(f"gb{os.getpid()}", tmp / "stack") as rig:
         rig.enable_home()
-        pm = rig.probe_world.probe
-        rig.guidance.store.save("probe", {
-            "T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
-            "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
-            "residual_rms_mm": 0.0}, {"source": "simulator truth (bench)"})
-        w = rig.probe_world
-        rig.guidance.store.save("needle", {"g_P": list(map(float, w.true_guide_g_P)),
-                                           "q_P_mm": list(map(float, w.true_guide_q_P)),
-                                           "needle_length_mm": 200.0}, {"source": "truth"})
+        rig.store_true_probe_calibration()
+        rig.store_true_needle_calibration()
         commands = {c.key.rsplit("/", 1)[-1]: c.request_model
                     for c in rig.guidance._commands()}
         overrides = guidance_overrides(rig.config)

@@ -64,6 +64,23 @@ class StackRig:
     def probe_world(self) -> Any:
         return self.guidance.sim_world
 
+    def store_true_probe_calibration(self) -> str:
+        """The simulator's true probe calibration (60 and 80 mm depths) stored as the active
+        one: tests of what comes after the probe calibration measure that alone."""
+        pm = self.probe_world.probe
+        result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
+                  "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
+                  "residual_rms_mm": 0.0}
+        return str(self.guidance.store.save("probe", result,
+                                            {"source": "simulator truth (test)"}))
+
+    def store_true_needle_calibration(self) -> str:
+        w = self.probe_world
+        return str(self.guidance.store.save(
+            "needle", {"g_P": list(map(float, w.true_guide_g_P)),
+                       "q_P_mm": list(map(float, w.true_guide_q_P)),
+                       "needle_length_mm": 200.0}, {"source": "simulator truth (test)"}))
+
     def enable_home(self) -> None:
         self.robot.enable()
         r = self.robot.home()

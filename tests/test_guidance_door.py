@@ -24,20 +24,12 @@ K = Keys("sim")
 ME = "ws1"
 
 
-def _true_probe_calibration(rig: StackRig) -> str:
-    pm = rig.probe_world.probe
-    result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
-              "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
-              "residual_rms_mm": 0.0}
-    return rig.guidance.store.save("probe", result, {"source": "simulator truth (test)"})
-
-
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[StackRig]:
     """One stack for the module (each test leaves the robot ENABLED and homed, as found)."""
     with StackRig(f"door{os.getpid()}", tmp_path_factory.mktemp("guidance-door")) as r:
         r.enable_home()
-        _true_probe_calibration(r)
+        r.store_true_probe_calibration()
         yield r
 
 
@@ -69,6 +61,8 @@ def _same_robot(before: RobotState, after: RobotState) -> None:
     ({"kind": "linear", "start": -50, "stop": 100, "step": 30, "spacing_mm": 0.1},
      "spacing_mm", "out_of_limits"),  # 6.8e8 voxels
     ({"kind": "rotary", "step": 5e-324}, "step", "invalid_argument"),
+    ({"kind": "rotary", "start": -60, "stop": 60, "step": 10, "speed_scale": 0.001},
+     "speed_scale", "out_of_limits"),  # its moves would outlast loop.max_move_s
     ({"name": "../escape"}, "name", "invalid_argument"),
 ])
 def test_16_scans_refused_at_the_door(rig: StackRig, body: dict[str, object], field: str,
@@ -108,11 +102,12 @@ def test_16_a_stylet_sweep_beyond_rz_from_here_is_refused(rig: StackRig) -> None
     ({"second_depth_mm": 5e-324}, "second_depth_mm"),
     ({"max_incidence_deg": 5e-324}, "max_incidence_deg"),
     ({"n_poses": 2**70}, "n_poses"),
+    ({"speed_scale": 0.001}, "speed_scale"),  # 40° across the workspace: 1300 s a move
 ])
 def test_16_probe_calibrations_refused_at_the_door(rig: StackRig, body: dict[str, object],
                                                    field: str) -> None:
     err = _refused(rig, "calibrate_probe", body)
-    assert err.code is ErrorCode.INVALID_ARGUMENT, err
+    assert err.code in (ErrorCode.INVALID_ARGUMENT, ErrorCode.OUT_OF_LIMITS), err
     assert err.details.get("field") == field, err
 
 

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.testclient import TestClient
 
+from daemon.kinematics import robot_model_from_config
 from protocol.keys import GUIDANCE_COMMANDS, ROBOT_COMMANDS
 from tests.robustness_rig import (
     GuidanceProbe,
@@ -71,7 +72,17 @@ def test_16_every_robot_command_from_its_schema(ready: ServiceRig) -> None:
     assert set(strategies) == set(ROBOT_COMMANDS)
     watch = StateWatch(ready.session)
     outcomes: list[Outcome] = []
+    goal = [0.5 * (j.lower + j.upper) + 0.1 * (j.upper - j.lower) for j in ready.config.joints]
+    valid = {  # the acceptance path, whatever the draws: each must be accepted and end clean
+        "move_joints": {"q": goal, "speed_scale": 0.5},
+        "move_pose": {"T_R_P": robot_model_from_config(ready.config).fk(goal).tolist()},
+        "home": {},
+    }
     try:
+        for name, body in valid.items():
+            out = probe.probe(name, json.dumps(body).encode())
+            assert out.accepted and not out.problems, (name, out)
+            probe.restore()
         for name in ROBOT_COMMANDS:
             _sweep(name, strategies[name], probe, ROBOT_EXAMPLES, outcomes)
     finally:
@@ -80,7 +91,6 @@ def test_16_every_robot_command_from_its_schema(ready: ServiceRig) -> None:
     by = {n: [o for o in outcomes if o.command == n] for n in ROBOT_COMMANDS}
     assert all(len(v) >= ROBOT_EXAMPLES // 2 for v in by.values()), {k: len(v) for k, v in
                                                                      by.items()}
-    assert any(o.accepted for o in by["move_joints"]), "no move got past the door"
     assert any(not o.accepted for o in by["move_joints"]), "no move was refused"
 
 
@@ -88,15 +98,8 @@ def test_16_every_robot_command_from_its_schema(ready: ServiceRig) -> None:
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[StackRig]:
     with StackRig(f"prop{os.getpid()}", tmp_path_factory.mktemp("properties")) as rig:
         rig.enable_home()
-        pm = rig.probe_world.probe
-        rig.guidance.store.save("probe", {
-            "T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
-            "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
-            "residual_rms_mm": 0.0}, {"source": "simulator truth (test)"})
-        w = rig.probe_world
-        rig.guidance.store.save("needle", {"g_P": list(map(float, w.true_guide_g_P)),
-                                           "q_P_mm": list(map(float, w.true_guide_q_P)),
-                                           "needle_length_mm": 200.0}, {"source": "truth"})
+        rig.store_true_probe_calibration()
+        rig.store_true_needle_calibration()
         yield rig
 
 
@@ -108,13 +111,16 @@ def test_16_every_guidance_command_from_its_schema(stack: StackRig) -> None:
     watch = StateWatch(stack.session)
     outcomes: list[Outcome] = []
     try:
+        out = probe.probe("scan", json.dumps({"start": -4, "stop": 4, "step": 2,
+                                              "spacing_mm": 1.0}).encode())
+        assert out.accepted and not out.problems, out  # the acceptance path, whatever the draws
+        probe.restore()
         for name, model in sorted(commands.items()):
             _sweep(name, request_payloads(model, overrides), probe, GUIDANCE_EXAMPLES,
                    outcomes)
     finally:
         watch.close()
     assert not watch.bad, watch.bad[:3]
-    assert any(o.accepted for o in outcomes if o.command == "scan"), "no scan got in"
     assert not any(o.job_failed_at_door_reason for o in outcomes)
 
 

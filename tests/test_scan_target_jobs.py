@@ -49,11 +49,7 @@ ME = "ws1"  # the rig's robot client: the commander
 
 
 def _true_probe_calibration(rig: StackRig) -> str:
-    pm = rig.probe_world.probe
-    result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
-              "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in (60.0, 80.0)},
-              "residual_rms_mm": 0.0}
-    return rig.guidance.store.save("probe", result, {"source": "simulator truth (test)"})
+    return rig.store_true_probe_calibration()
 
 
 @pytest.fixture

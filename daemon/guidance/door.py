@@ -20,12 +20,13 @@ import numpy as np
 from pydantic import ValidationError
 from pydantic_core import PydanticCustomError
 
-from calib.kinematics import JointLimitError
+from calib.kinematics import JointLimitError, JointLimits
 from calib.targeting import UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
 from daemon.guidance.jobs import JobRunner
 from daemon.guidance.scan_job import GuidanceJobs
 from daemon.guidance.validate_job import TABLE_I_ORIENTATIONS_DEG, ValidationSettings
+from daemon.robot.trajectory import JointTrajectory
 from protocol.client import RobotClient
 from protocol.codec import door_refusal
 from protocol.errors import (
@@ -176,14 +177,54 @@ def check_validation(gj: GuidanceJobs, req: ValidateRequest, q0: list[float],
                         {"field": "experiments"}) from None
 
 
+def move_duration_s(config: RobotConfig, q_from: Sequence[float], q_to: Sequence[float],
+                    speed_scale: float) -> float:
+    """The planned duration of the robot's move ``q_from`` → ``q_to`` at ``speed_scale``
+    (the trajectory the robot service will plan, daemon/robot/trajectory.py)."""
+    v = np.array([j.max_velocity for j in config.joints]) * speed_scale
+    a = np.array([j.max_accel for j in config.joints]) * speed_scale
+    return float(JointTrajectory(np.asarray(q_from, dtype=np.float64),
+                                 np.asarray(q_to, dtype=np.float64), v, a).duration_s)
+
+
+def check_moves(config: RobotConfig, moves: Sequence[tuple[Sequence[float], Sequence[float]]],
+                speed_scale: float, what: str) -> None:
+    """Each move within the robot's longest accepted move (``[loop] max_move_s``) at the
+    request's ``speed_scale``: otherwise the robot would refuse it in the middle of the job."""
+    limit = config.loop.max_move_s
+    worst = max((move_duration_s(config, a, b, speed_scale) for a, b in moves), default=0.0)
+    if worst > limit:
+        need = math.ceil(1020.0 * speed_scale * worst / limit) / 1000.0
+        hint = f"; speed_scale >= {need:g} fits" if need <= 1.0 else ""
+        raise OutOfLimitsError(
+            f"field 'speed_scale': at {speed_scale:g} {what} takes up to {worst:.3g} s, longer "
+            f"than the {limit:g} s the robot accepts (loop.max_move_s){hint}",
+            {"field": "speed_scale", "value": speed_scale, "duration_s": worst,
+             "limit_s": limit})
+
+
+def scan_moves(q0: Sequence[float], steps: Sequence[Sequence[float]]
+               ) -> list[tuple[Sequence[float], Sequence[float]]]:
+    """The distinct moves of a scan: to its first pose, one step, back to the start."""
+    moves = [(q0, steps[0]), (steps[-1], q0)]
+    if len(steps) > 1:
+        moves.append((steps[0], steps[1]))
+    return moves
+
+
+def box_corners(limits: JointLimits) -> tuple[list[float], list[float]]:
+    """The two opposite corners of a joint box (a move between them is the box's longest)."""
+    return list(limits.lower), list(limits.upper)
+
+
 def check_target(gj: GuidanceJobs, req: TargetRequest, q0: list[float]) -> None:
     """The target's point (a voxel inside its scan), the active guide, and a targeting
     solution within the joints' limits from the current joints."""
     p = gj.target_point(req)
     guide, _guide_id = gj.active_guide()
     try:
-        solve_targeting(p, guide, gj.kin, q0, limits=gj._joint_limits(),
-                        needle_length_mm=req.needle_length_mm, mode=req.mode)
+        sol = solve_targeting(p, guide, gj.kin, q0, limits=gj._joint_limits(),
+                              needle_length_mm=req.needle_length_mm, mode=req.mode)
     except UnreachableTargetError as exc:
         text = str(exc) if "unreachable" in str(exc) else f"target unreachable: {exc}"
         raise OutOfLimitsError(text,
@@ -193,3 +234,5 @@ def check_target(gj: GuidanceJobs, req: TargetRequest, q0: list[float]) -> None:
                                {"field": "target", "joint": exc.joint}) from None
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise InvalidArgumentError(f"target: {exc}", {"field": "target"}) from None
+    if req.move:
+        check_moves(gj.config, [(q0, sol.q.tolist())], req.speed_scale, "the aiming move")

@@ -239,7 +239,7 @@ class GuidanceService:
         def calibrate_probe(r: CalibrateProbeRequest) -> JobReply:
             assert self.robot is not None and self.frames is not None
             self._trus_only("calibrate_probe")
-            self._door("calibrate_probe", r.client)
+            q0 = self._door("calibrate_probe", r.client)
             door.check_probe_depths(r.depth_mm, r.second_depth_mm, self.current_depth(),
                                     door.depth_settings(self.config, self.sim_world),
                                     drivable=self.sim_world is not None)
@@ -252,7 +252,9 @@ class GuidanceService:
                 self.current_depth,
                 lambda result, prov: self.store.save("probe", result, prov),
             )
-            job._limits()  # the calibration workspace within the joints' limits
+            lo, hi = door.box_corners(job._limits())  # the workspace within the joints' limits
+            door.check_moves(self.config, [(lo, hi), (q0, lo), (q0, hi)], r.speed_scale,
+                             "a move across the calibration workspace")
             started = self.jobs.start("calibrate_probe", lambda ctx: job.run(ctx, r), r.client)
             return JobReply(job=started.status())
 
@@ -307,6 +309,8 @@ class GuidanceService:
         def scan(r: ScanRequest) -> JobReply:
             gj = scan_jobs("scan", r.client)
             plan = gj.plan_scan(r, self._door("scan", r.client))  # poses, grid, name: all now
+            door.check_moves(self.config, door.scan_moves(plan.q0, plan.steps), r.speed_scale,
+                             "a move of the scan")
             job = self.jobs.start("scan", lambda ctx: gj.scan(ctx, r, plan=plan), r.client)
             return JobReply(job=job.status())
 
