@@ -13,6 +13,11 @@ a reply only there). A slow command therefore never delays another one: ``stop``
 lane and is answered while ``home`` is still running. A query whose key is not exactly one
 plain name below the command (a wildcard selector such as ``robot/cmd/*/*``) gets an error
 reply and runs nothing.
+
+Requests are decoded with the service's :class:`~protocol.limits.RequestLimits` (``limits``),
+so each model's configuration-dependent bounds are checked before the handler runs (DESIGN.md
+safety 16). A handler that starts something (a motion) may give an ``undo``: if its reply,
+already built and encoded, cannot be sent, ``undo(reply)`` cancels what it started.
 """
 
 from __future__ import annotations
@@ -37,11 +42,13 @@ from protocol.errors import (
     TrusbotError,
 )
 from protocol.keys import caller_of, is_wildcard
+from protocol.limits import RequestLimits
 from protocol.messages import ErrorReply
 
 log = logging.getLogger(__name__)
 
 QUEUE_DEPTH = 32
+_CACHE = 256
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,15 @@ class Command:
     key: str
     request_model: type[BaseModel]
     fn: Callable[[Any], BaseModel | Encoded]
+    undo: Callable[[BaseModel | Encoded], None] | None = None
+    """Cancels what ``fn`` started when its reply could not be sent."""
+    queue_depth: int = QUEUE_DEPTH
+    """Queries waiting beyond this get ``busy`` at once."""
+    polled: bool = False
+    """A cheap read-only command that many clients poll (``state``): its queries wait in a
+    zenoh ring channel of ``queue_depth`` (FIFO; the oldest is dropped, unanswered, beyond
+    that) read by the worker, instead of passing through a Python callback on zenoh's
+    thread: a third of the service's CPU per query and no GIL taken on zenoh's threads."""
 
 
 class CommandServer:
@@ -70,24 +86,37 @@ class CommandServer:
         session: zenoh.Session,
         commands: list[Command],
         on_error: Callable[[str, TrusbotError], None] | None = None,
+        limits: RequestLimits | None = None,
     ) -> None:
         self._session = session
         self._on_error = on_error
+        self._limits = limits
         self._stop = threading.Event()
-        self._queryables: list[zenoh.Queryable[None]] = []
+        self._queryables: list[zenoh.Queryable[Any]] = []
         self._threads: list[threading.Thread] = []
         self._busy_q: queue.Queue[zenoh.Query] = queue.Queue()
+        self._decoded: dict[tuple[str, bytes | None, str], BaseModel] = {}
         self.arrivals: dict[str, float] = {}
         """Wall time at which the last query for each key arrived (for latency measurements)."""
         for cmd in commands:
-            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
+            name = f"cmd-{cmd.key.rsplit('/', 1)[-1]}"
+            if cmd.polled:
+                qa = session.declare_queryable(
+                    cmd.key + "/*", zenoh.handlers.RingChannel(cmd.queue_depth), complete=True)
+                self._queryables.append(qa)
+                t = threading.Thread(target=self._serve_channel, args=(cmd, qa.handler),
+                                     name=name, daemon=True)
+                t.start()
+                self._threads.append(t)
+                continue
+            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=cmd.queue_depth)
             self._queryables.append(
                 session.declare_queryable(cmd.key + "/*", self._enqueue(q), complete=True)
             )
             t = threading.Thread(
                 target=self._serve,
                 args=(cmd, q),
-                name=f"cmd-{cmd.key.rsplit('/', 1)[-1]}",
+                name=name,
                 daemon=True,
             )
             t.start()
@@ -99,6 +128,7 @@ class CommandServer:
     def add_catch_all(self, pattern: str, known: set[str]) -> None:
         """Answer queries on ``pattern`` (e.g. ``.../robot/cmd/**``) that name no known command
         with NOT_FOUND; ``<known base>/<user>`` is left to that command's own queryable."""
+        prefix = pattern.removesuffix("/**") + "/"
 
         def serve(query: zenoh.Query) -> None:
             key = str(query.key_expr)
@@ -117,16 +147,33 @@ class CommandServer:
                 )
             else:
                 names = ", ".join(sorted(k.rsplit("/", 1)[-1] for k in known))
+                # the command is the chunk after .../cmd/ (the last one is the caller's name)
+                command = key[len(prefix):].split("/", 1)[0] if key.startswith(prefix) else key
                 err = NotFoundError(
-                    f"unknown command {key.rsplit('/', 1)[-1]!r}; commands are: {names}",
-                    {"field": "key_expr", "selector": key},
+                    f"unknown command {command!r}; commands are: {names}",
+                    {"field": "key_expr", "selector": key, "command": command},
                 )
             if self._on_error is not None:
                 self._on_error(key, err)
             self._reply_error(query, err)
 
         q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
-        self._queryables.append(self._session.declare_queryable(pattern, self._enqueue(q)))
+        enqueue = self._enqueue(q)
+        names = {k[len(prefix):] for k in known if k.startswith(prefix)}
+
+        def unknown_only(query: zenoh.Query) -> None:
+            # This queryable also receives every known command's query (a session hands a
+            # query to each of its matching queryables): let those go here, on zenoh's thread,
+            # for the price of a split, instead of queueing them for a worker. (Under 20 state
+            # pollers this thread's share of the GIL was the size of the state worker's.)
+            key = str(query.key_expr)
+            name, _, _user = key[len(prefix):].partition("/") if key.startswith(prefix) else (
+                "", "", "")
+            if name in names and caller_of(key, prefix + name) is not None:
+                return
+            enqueue(query)
+
+        self._queryables.append(self._session.declare_queryable(pattern, unknown_only))
         t = threading.Thread(target=self._drain, args=(q, serve), name="cmd-unknown", daemon=True)
         t.start()
         self._threads.append(t)
@@ -173,6 +220,31 @@ class CommandServer:
             with query:
                 self._answer(cmd, query)
 
+    def _request(self, cmd: Command, payload: bytes | None, user: str) -> BaseModel:
+        """The decoded request as sent by ``user``. A ``polled`` command's pollers send the
+        same few bytes again and again: their requests (frozen models) are kept, up to
+        ``_CACHE`` of them, so a poll is not parsed anew."""
+        if not cmd.polled:
+            return _as_caller(decode(payload, cmd.request_model, limits=self._limits), user)
+        key = (cmd.key, payload, user)
+        hit = self._decoded.get(key)
+        if hit is None:
+            hit = _as_caller(decode(payload, cmd.request_model, limits=self._limits), user)
+            if len(self._decoded) >= _CACHE:
+                self._decoded.clear()
+            self._decoded[key] = hit
+        return hit
+
+    def _serve_channel(self, cmd: Command, handler: Any) -> None:
+        """The worker of a ``polled`` command: until its queryable is undeclared."""
+        while True:
+            try:
+                query = handler.recv()
+            except zenoh.ZError:  # the channel closed: undeclared
+                return
+            with query:
+                self._answer(cmd, query)
+
     def _answer(self, cmd: Command, query: zenoh.Query) -> None:
         selector = str(query.key_expr)
         try:
@@ -184,8 +256,7 @@ class CommandServer:
                     {"field": "key_expr", "selector": selector},
                 )
             payload = query.payload.to_bytes() if query.payload is not None else None
-            request = decode(payload, cmd.request_model)
-            request = _as_caller(request, user)
+            request = self._request(cmd, payload, user)
             reply = cmd.fn(request)
         except TrusbotError as err:
             if self._on_error is not None:
@@ -199,10 +270,15 @@ class CommandServer:
                 self._on_error(selector, internal)
             self._reply_error(query, internal)
             return
-        if isinstance(reply, Encoded):
-            query.reply(selector, reply.data, encoding=reply.encoding)
-        else:
-            query.reply(selector, encode(reply), encoding=encoding_of(reply))
+        try:
+            if isinstance(reply, Encoded):  # on the query's own key, already parsed
+                query.reply(query.key_expr, reply.data, encoding=reply.encoding)
+            else:
+                query.reply(query.key_expr, encode(reply), encoding=encoding_of(reply))
+        except Exception:
+            log.exception("reply to %s could not be sent", selector)
+            if cmd.undo is not None:
+                cmd.undo(reply)
 
     def close(self) -> None:
         if self._stop.is_set():

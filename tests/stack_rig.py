@@ -79,6 +79,16 @@ class StackRig:
     def probe_world(self) -> Any:
         return self.guidance.sim_world
 
+    def store_true_probe_calibration(self) -> str:
+        """The simulator's true probe calibration (60 and 80 mm depths) stored as the active
+        one: tests of what comes after the probe calibration measure that alone."""
+        return self.store_truth_probe()
+
+    def store_true_needle_calibration(self) -> str:
+        """The simulated world's true needle guide, made with the active probe calibration."""
+        probe_id = self.guidance.store.active_ids().get("probe")
+        return self.store_truth_needle(str(probe_id))
+
     def enable_home(self) -> None:
         self.robot.enable()
         r = self.robot.home()
