@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -20,9 +21,9 @@ from tests.robot_rig import make_config, rpdo_frames, wait_for
 
 
 class ServiceRig:
-    def __init__(self, channel: str, tmp_path: Path) -> None:
+    def __init__(self, channel: str, tmp_path: Path, **overrides: Any) -> None:
         self.port = free_port()
-        self.config = make_config(channel, tmp_path, port=self.port)
+        self.config = make_config(channel, tmp_path, port=self.port, **overrides)
         self.stack = ExitStack()
         try:
             self.recorder = BusRecorder(channel)

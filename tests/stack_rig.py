@@ -36,12 +36,15 @@ TRUTH_GATES = {"what": "test", "passed": True, "failures": [], "checks": [],
 
 
 def stack_config(channel: str, tmp_path: Path, **overrides: Any) -> RobotConfig:
-    """Both services and both simulators share ONE test process here, so reconstruction and
-    rendering (numpy/scipy holding the GIL) can stall the drives' heartbeats; the heartbeats
-    are set longer than in production (``trusbot up`` runs guidance in its own process)."""
+    """Both services and both simulators share ONE test process here, so reconstruction,
+    rendering and detection (numpy/scipy holding the GIL) stall the drives' heartbeats: on a
+    2-core machine under the whole suite, 0.8-1.6 s without a heartbeat were seen (CI failed
+    on it at 250 ms periods). These are guidance tests: the heartbeats are 1 s here, as in
+    tests/arm6_rig.py; heartbeat loss is tests/test_robot_safety.py's, at 100 ms
+    (``trusbot up`` runs guidance in its own process)."""
     robot_port, guidance_port = free_port(), free_port()
-    overrides.setdefault("drive__heartbeat_ms", 250)
-    overrides.setdefault("drive__master_timeout_ms", 1000)
+    overrides.setdefault("drive__heartbeat_ms", 1000)
+    overrides.setdefault("drive__master_timeout_ms", 4000)
     cfg = make_config(channel, tmp_path, port=robot_port, **overrides)
     data = cfg.model_dump(mode="python")
     data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{guidance_port}"]

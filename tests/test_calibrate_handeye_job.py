@@ -303,7 +303,10 @@ def test_plan_moves_the_arm_and_calibrates(rig: Arm6Rig) -> None:
             "name": "arm",
             "steps": [
                 {"do": "move", "joints_deg_mm": move},
-                {"do": "calibrate_handeye", "n_fit": 8, "n_validation": 2, "depth_mm": DEPTH},
+                # 16 fit poses: with the blob noise of real probes (0.6-0.7 px) 8 poses give
+                # σ of the angles ≈ 0.53° and of O_z ≈ 3.5 mm, beyond the hand-eye gates
+                # (0.5°, 3 mm: [guidance.gates.handeye]), which then refuse the result
+                {"do": "calibrate_handeye", "n_fit": 16, "n_validation": 2, "depth_mm": DEPTH},
             ],
         }
     )
@@ -314,7 +317,7 @@ def test_plan_moves_the_arm_and_calibrates(rig: Arm6Rig) -> None:
     e = _params(he).vector() - rig.probe_world.truth_params(DEPTH).vector()
     cal = HandEyeCalibration.model_validate(he["calibration"])
     sd = float(np.linalg.norm([cal.parameters[n].std for n in ("x_O0", "y_O0", "z_O0")]))
-    # 8 + 2 poses: coarser than the paper's 20 + 5; 5 mm or 4σ of the fit's own covariance
+    # 16 + 2 poses: coarser than the paper's 20 + 5; 5 mm or 4σ of the fit's own covariance
     assert float(np.linalg.norm(e[:3])) < max(5.0, 4.0 * sd), (e, sd)
     RobotClient(rig.session, client_id=ME).take_control("test: the rig's client again")
 

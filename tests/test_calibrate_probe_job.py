@@ -297,7 +297,11 @@ def test_calibration_in_water_corrects_the_speed_of_sound(rig: StackRig) -> None
     results = {}
     for told in (None, SCANNER_SPEED_OF_SOUND_M_S):
         r = call(rig.session, K.guidance_cmd("calibrate_probe", ME),
-                 CalibrateProbeRequest(n_poses=14, speed_of_sound_m_s=told), JobReply, 5.0)
+                 # told 1540 m/s in water, the fit is inconsistent and its σ fail the gates:
+                 # stored out of bounds (not activated) so that its error can be measured
+                 CalibrateProbeRequest(n_poses=14, speed_of_sound_m_s=told,
+                                       accept_out_of_bounds=told is not None),
+                 JobReply, 5.0)
         st = _wait_job(rig, r.job.progress.job_id)
         assert st.progress.state is JobState.DONE, st.error
         assert st.result is not None

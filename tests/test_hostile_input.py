@@ -178,6 +178,20 @@ def test_huge_payloads_refused(ready: ServiceRig, name: str) -> None:
 
 
 @pytest.fixture
+def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
+    """The robot service rig with 500 ms heartbeats (loss after 1.5 s): hypothesis draws
+    payloads in this process, holding the GIL for up to 0.4 s at a time on a busy 2-core
+    machine (CI failed on a 421 ms gap at 100 ms periods). These tests are about the door;
+    heartbeat loss is tests/test_robot_safety.py's, at 100 ms."""
+    rig = ServiceRig(channel, tmp_path, drive__heartbeat_ms=500, drive__master_timeout_ms=2000)
+    try:
+        rig.wait_started()
+        yield rig
+    finally:
+        rig.close()
+
+
+@pytest.fixture
 def stack(channel: str, tmp_path: Path) -> Iterator[StackRig]:
     """The whole stack (guidance service included), enabled and homed by ws1."""
     with StackRig(channel, tmp_path) as rig:

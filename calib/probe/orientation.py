@@ -109,13 +109,18 @@ def coplanarity_system(R: ArrayLike, ell: ArrayLike, X0: ArrayLike
 
 def solve_orientation(observations: Sequence[LineObservation], scales: Mapping[float, Scales],
                       X0: ArrayLike, *, tol_rad: float = 1e-10, max_iter: int = 50,
+                      stall_rad: float = 1e-6,
                       min_relative_sv: float = DEFAULT_MIN_RELATIVE_SV) -> OrientationResult:
     """Iterate eq. 9 from the CAD guess ``X0`` (3x3) to convergence.
 
     observations: ≥ 3 distinct poses (one line per pose is used; a pose seen at several depth
     settings counts once); scales: per depth setting (mm key).
     Raises UnobservableError naming rot_*_I when the triples leave a rotation free, and
-    ProbeCalibrationError if |δ| is still above tol_rad after max_iter iterations.
+    ProbeCalibrationError if |δ| is still above tol_rad after max_iter iterations, unless it
+    has stalled below ``stall_rad``: eq. 9 with noisy (or inconsistent) lines is a non-zero
+    residual problem, where the Gauss-Newton step e^δ̂ shrinks only linearly and can hover at
+    1e-8 rad; 1e-6 rad (6e-5°) is far below any orientation precision the data can give, and
+    the result is judged by its residuals (and the quality gates) after the refinement.
     """
     obs = check_observations(observations, 3, "orientation (eq. 6-9)")
     sc = check_scales(dict(scales), obs)
@@ -137,6 +142,9 @@ def solve_orientation(observations: Sequence[LineObservation], scales: Mapping[f
         if step < tol_rad:
             _, f = coplanarity_system(R, ell, X)
             return OrientationResult(X, it, step, float(np.sqrt(np.mean(f * f))), f.size, cond)
+    if step < stall_rad:
+        _, f = coplanarity_system(R, ell, X)
+        return OrientationResult(X, max_iter, step, float(np.sqrt(np.mean(f * f))), f.size, cond)
     raise ProbeCalibrationError(
         f"orientation (eq. 9) did not converge: |δ| = {step:.3g} rad after {max_iter} "
         f"iterations (tol {tol_rad:g}); is X0 within a few degrees of the truth?")
