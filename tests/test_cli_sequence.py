@@ -87,9 +87,9 @@ def test_validate_prints_fail_and_exits_non_zero(channel: str, tmp_path: Path) -
         store.save("needle", {"g_P": list(map(float, w.true_guide_g_P)), "q_P_mm": w_q.tolist(),
                               "needle_length_mm": 200.0, "probe_calibration_id": probe},
                    {"source": "test: the truth moved 1 mm", "gates": {"passed": True}})
-        report = tmp_path / "report"
+        report = rig.config.guidance.storage_dir / "reports" / "cli"  # named, never a path
         res = CliRunner().invoke(app, ["validate", "--sim", "--experiment", "reversed",
-                                       "--report", str(report), *conn])
+                                       "--name", "cli", *conn])
         out = " ".join(res.output.split())
         assert res.exit_code == 1, out
         assert "validation: FAIL" in out and "reversed │ FAIL" in out, out
