@@ -481,9 +481,9 @@ class ProbeGateSettings(Strict):
     """Bounds of the probe calibration (calib.gates.probe), against ``[guidance.probe_cad]``."""
 
     max_residual_rms_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.3
-    max_rotation_std_deg: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
-    max_offset_std_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
-    max_isocenter_std_px: Annotated[float, Field(gt=0.0, le=100.0)] = 6.0
+    max_rotation_std_deg: Annotated[float, Field(gt=0.0, le=10.0)] = 0.4
+    max_offset_std_mm: Annotated[float, Field(gt=0.0, le=10.0)] = 0.75
+    max_isocenter_std_px: Annotated[float, Field(gt=0.0, le=100.0)] = 4.5
     max_rotation_from_cad_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 8.0
     max_offset_from_cad_mm: Annotated[float, Field(gt=0.0, le=200.0)] = 5.0
     max_isocenter_from_cad_px: Annotated[float, Field(gt=0.0, le=500.0)] = 15.0

@@ -47,13 +47,12 @@ class ProbeBounds:
     :func:`probe_gates`."""
 
     max_residual_rms_mm: float = 0.3
-    # σ bounds: good 10- and 24-pose runs on the simulator fitted to real echoes (0.7 x 0.5 mm
-    # PSF, reverberations) reached 0.30°, 0.57 mm and 3.4 px; the bounds are ~1.7x that. They
-    # flag a result the data barely determine; wrong scenes fail the residual, CAD and pose
-    # checks long before (bench/gates.py).
-    max_rotation_std_deg: float = 0.5
-    max_offset_std_mm: float = 1.0
-    max_isocenter_std_px: float = 6.0
+    # σ bounds: good 10- and 24-pose runs of the job on the simulator fitted to real echoes
+    # (0.7 x 0.5 mm PSF, reverberations) reached 0.30°, 0.57 mm and 3.4 px, while a 2° homing
+    # error of the robot gives 0.45° (bench/gates.py), which these bounds still refuse.
+    max_rotation_std_deg: float = 0.4
+    max_offset_std_mm: float = 0.75
+    max_isocenter_std_px: float = 4.5
     max_rotation_from_cad_deg: float = 8.0
     max_offset_from_cad_mm: float = 5.0
     max_isocenter_from_cad_px: float = 15.0
