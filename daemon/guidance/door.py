@@ -20,8 +20,7 @@ import numpy as np
 from pydantic import ValidationError
 from pydantic_core import PydanticCustomError
 
-from calib.kinematics import JointLimitError, JointLimits
-from calib.targeting import UnreachableTargetError, solve_targeting
+from calib.kinematics import JointLimits
 from daemon.config import RobotConfig
 from daemon.guidance.jobs import JobRunner
 from daemon.guidance.scan_job import GuidanceJobs
@@ -220,19 +219,6 @@ def box_corners(limits: JointLimits) -> tuple[list[float], list[float]]:
 def check_target(gj: GuidanceJobs, req: TargetRequest, q0: list[float]) -> None:
     """The target's point (a voxel inside its scan), the active guide, and a targeting
     solution within the joints' limits from the current joints."""
-    p = gj.target_point(req)
-    guide, _guide_id = gj.active_guide()
-    try:
-        sol = solve_targeting(p, guide, gj.kin, q0, limits=gj._joint_limits(),
-                              needle_length_mm=req.needle_length_mm, mode=req.mode)
-    except UnreachableTargetError as exc:
-        text = str(exc) if "unreachable" in str(exc) else f"target unreachable: {exc}"
-        raise OutOfLimitsError(text,
-                               {"field": "target", "distance_mm": exc.distance_mm}) from None
-    except JointLimitError as exc:
-        raise OutOfLimitsError(f"target needs {exc}",
-                               {"field": "target", "joint": exc.joint}) from None
-    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-        raise InvalidArgumentError(f"target: {exc}", {"field": "target"}) from None
+    _p, sol, _guide_id = gj.solve_target(req, q0)
     if req.move:
         check_moves(gj.config, [(q0, sol.q.tolist())], req.speed_scale, "the aiming move")

@@ -36,7 +36,7 @@ from calib.reconstruct import (
     grid_for_sweep,
     sector_mask,
 )
-from calib.targeting import UnreachableTargetError, solve_targeting
+from calib.targeting import TargetingSolution, UnreachableTargetError, solve_targeting
 from daemon.config import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
@@ -324,21 +324,31 @@ class GuidanceJobs:
                                    f"{list(vol.data.shape)}", {"field": "voxel"})
         return np.asarray(vol.voxel_to_R(ijk), dtype=np.float64).reshape(3)
 
-    def target(self, ctx: JobContext, req: TargetRequest) -> dict[str, Any]:
-        require_targeting_chain(self.store, "target")
-        st = self.robot.state()
-        q0 = [j.position for j in st.joints]
+    def solve_target(self, req: TargetRequest, q0: list[float]
+                     ) -> tuple[np.ndarray, TargetingSolution, str]:
+        """The target's point in R, a targeting solution within the joints' limits from
+        ``q0`` and the active guide's id; refused (naming the field) when there is none. The
+        door and the job both ask this."""
         p = self.target_point(req)
         guide, guide_id = self.active_guide()
         try:
             sol = solve_targeting(p, guide, self.kin, q0, limits=self._joint_limits(),
                                   needle_length_mm=req.needle_length_mm, mode=req.mode)
         except UnreachableTargetError as exc:
-            raise OutOfLimitsError(f"target unreachable: {exc}",
+            text = str(exc) if "unreachable" in str(exc) else f"target unreachable: {exc}"
+            raise OutOfLimitsError(text,
                                    {"field": "target", "distance_mm": exc.distance_mm}) from None
         except JointLimitError as exc:
             raise OutOfLimitsError(f"target needs {exc}",
                                    {"field": "target", "joint": exc.joint}) from None
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise InvalidArgumentError(f"target: {exc}", {"field": "target"}) from None
+        return p, sol, guide_id
+
+    def target(self, ctx: JobContext, req: TargetRequest) -> dict[str, Any]:
+        require_targeting_chain(self.store, "target")
+        st = self.robot.state()
+        p, sol, guide_id = self.solve_target(req, [j.position for j in st.joints])
         result = {
             "target_R_mm": p.tolist(), "q": sol.q.tolist(),
             "q_deg_mm": [math.degrees(sol.q[0]), math.degrees(sol.q[1]),
