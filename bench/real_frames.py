@@ -59,6 +59,7 @@ from simulators.ultrasound import (  # noqa: E402
 from simulators.ultrasound.realism import (  # noqa: E402
     background_level,
     echo_size_mm,
+    median_along,
     speckle_contrast,
     speckle_grain_mm,
 )
@@ -92,13 +93,6 @@ def _fps(fn: Callable[[NDArray[np.uint8]], object], frames: NDArray[np.uint8],
     return len(frames) / best
 
 
-def _median_along(img: NDArray[np.uint8], a: tuple[float, float], b: tuple[float, float]
-                  ) -> float:
-    t = np.linspace(0.0, 1.0, 64)
-    u = np.clip(np.rint(a[0] + t * (b[0] - a[0])), 0, img.shape[1] - 1).astype(int)
-    v = np.clip(np.rint(a[1] + t * (b[1] - a[1])), 0, img.shape[0] - 1).astype(int)
-    return float(np.median(img[v, u]))
-
 
 def _reference(img: NDArray[np.uint8]) -> object:
     return cv2.threshold(cv2.GaussianBlur(img, (0, 0), 2.0), 128, 255, cv2.THRESH_BINARY)
@@ -124,7 +118,7 @@ def bench_recordings(data: Path) -> dict[str, Any]:
             # A line may be found on the container's bright wall, never in the speckle.
             rec["line"]["in_tissue_texture"] = sum(
                 1 for img, r in zip(frames, lines, strict=True) if r.line is not None
-                and _median_along(img, *r.line.endpoints_px()) < np.percentile(img[img > 0], 90))
+                and median_along(img, *r.line.endpoints_px()) < np.percentile(img[img > 0], 90))
         ref_fps = _fps(_reference, frames)
         rec["fps"] = {"reference_blur_threshold": round(ref_fps, 1),
                       "find_line": round(_fps(find_line, frames), 1),

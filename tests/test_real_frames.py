@@ -29,6 +29,7 @@ from drivers.plus_config import (
     read_segmentation_settings,
 )
 from drivers.sequence_io import Sequence, read_sequence, reorient
+from simulators.ultrasound.realism import median_along
 
 DATA = Path(__file__).parent / "data" / "plus"
 CONFIG = DATA / "PlusDeviceSet_iCal_CalibrationOnly_FrameGrabber.xml"
@@ -156,13 +157,6 @@ def test_no_line_in_nwire_frames_and_every_miss_says_why() -> None:
     assert res.reason is LineMiss.OVERLAY, res
 
 
-def _median_along(img: NDArray[np.uint8], a: tuple[float, float], b: tuple[float, float]
-                  ) -> float:
-    t = np.linspace(0.0, 1.0, 64)
-    u = np.clip(np.rint(a[0] + t * (b[0] - a[0])), 0, img.shape[1] - 1).astype(int)
-    v = np.clip(np.rint(a[1] + t * (b[1] - a[1])), 0, img.shape[0] - 1).astype(int)
-    return float(np.median(img[v, u]))
-
 
 def test_no_line_in_prostate_tissue_texture() -> None:
     """Ten real TRUS frames of a prostate phantom: speckled gland, a dark urethra, the probe's
@@ -178,7 +172,7 @@ def test_no_line_in_prostate_tissue_texture() -> None:
             continue
         found += 1
         a, b = res.line.endpoints_px()
-        assert _median_along(img, a, b) >= np.percentile(img[img > 0], 90), (k, res.line)
+        assert median_along(img, a, b) >= np.percentile(img[img > 0], 90), (k, res.line)
         assert res.line.contrast >= 150, (k, res.line)
     assert found <= 2
 
@@ -236,7 +230,7 @@ def test_bone_surface_where_it_is_straight() -> None:
         assert abs(res.line.v_at(uc) - (k1 * uc + k0)) < 1.5, k
         assert res.line.thickness_px >= 8.0  # a thick echo, measured as such
         whole = find_line(img)
-        assert whole.line is None or _median_along(img, *whole.line.endpoints_px()) >= 150, k
+        assert whole.line is None or median_along(img, *whole.line.endpoints_px()) >= 150, k
     assert found >= len(frames) // 2
 
 

@@ -92,6 +92,16 @@ def echo_size_mm(image: NDArray[np.uint8], centre_px: tuple[float, float],
     return run(patch[pv], int(pu)) * spacing_mm[0], run(patch[:, pu], int(pv)) * spacing_mm[1]
 
 
+def median_along(image: NDArray[np.uint8], a: tuple[float, float],
+                 b: tuple[float, float]) -> float:
+    """Median gray level at 64 points from ``a`` to ``b`` (px, clipped to the frame): whether
+    a found line lies on a bright echo."""
+    t = np.linspace(0.0, 1.0, 64)
+    u = np.clip(np.rint(a[0] + t * (b[0] - a[0])), 0, image.shape[1] - 1).astype(int)
+    v = np.clip(np.rint(a[1] + t * (b[1] - a[1])), 0, image.shape[0] - 1).astype(int)
+    return float(np.median(image[v, u]))
+
+
 def background_level(region: NDArray[np.uint8]) -> tuple[float, float]:
     """(median, 95th percentile) gray level of a background region."""
     return float(np.median(region)), float(np.percentile(region, 95.0))
