@@ -10,7 +10,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,6 +36,31 @@ def pytest_sessionstart(session: pytest.Session) -> None:
             compileall.compile_dir(_ROOT / name, quiet=1, workers=1)
 
 
+_FAILED_CAPTURES: list[str] = []
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Generator[None, pytest.TestReport, None]:
+    """A failing test that kept a capture of its bus (``item.hil_capture_path``, the hil runs)
+    names it in its report and in the summary."""
+    outcome = yield
+    report: pytest.TestReport = outcome.get_result()
+    path = getattr(item, "hil_capture_path", None)
+    if path is not None and report.failed:
+        report.sections.append(("hil capture", f"candump-style capture of this test: {path}"))
+        if str(path) not in _FAILED_CAPTURES:
+            _FAILED_CAPTURES.append(str(path))
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    if _FAILED_CAPTURES:
+        terminalreporter.section("hil captures of failed tests")
+        for p in _FAILED_CAPTURES:
+            terminalreporter.write_line(p)
+
+
 @pytest.fixture
 def channel() -> str:
     """A virtual CAN channel no other test uses."""
@@ -58,7 +83,8 @@ FLUSH_MARKER_ID = 0x1F7FF1A5
 
 
 class BusRecorder(can.Listener):
-    """Records every frame seen on a channel, with a monotonic receive time.
+    """Records every frame seen on a channel, with a monotonic receive time (on SocketCAN the
+    kernel's receive timestamp, moved to the monotonic clock).
 
     Its receive thread runs behind the senders by a few frames (more on a loaded machine), so a
     test that asserts on what was sent calls :meth:`flush` first."""
@@ -81,7 +107,10 @@ class BusRecorder(can.Listener):
                 self._markers_seen = max(self._markers_seen, int.from_bytes(msg.data, "little"))
                 self._marker_seen.notify_all()
                 return
-            self.frames.append((time.monotonic(), msg))
+            t = time.monotonic()
+            if self._interface == "socketcan":  # the kernel's receive time, on this clock
+                t -= max(0.0, time.time() - msg.timestamp)
+            self.frames.append((t, msg))
 
     def flush(self, timeout_s: float = 5.0) -> None:
         """Return once every frame sent on the channel before this call has been recorded.

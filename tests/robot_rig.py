@@ -1,7 +1,11 @@
-"""A simulated TRUS robot on a virtual CAN channel with the robot controller on top, for tests.
+"""A simulated TRUS robot on a CAN channel with the robot controller on top, for tests.
 
 ``Rig`` owns the simulated drives (the real other side of the bus), the controller and a
 recorder of every frame on the channel, so tests can assert on the wire and on ground truth.
+On python-can's ``virtual`` bus the drives run in this process (:class:`SimRobotWorld`); on
+SocketCAN (``Rig(VCAN, ..., interface="socketcan")``, the hil runs) each drive is a process of
+its own (:class:`tests.hil.world.ProcessWorld`) and the bus is the kernel's, with a
+candump-style capture of it beside the test's files.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from daemon.robot.events import EventSink
 from protocol.messages import RobotMode
 from simulators.robot_world import SimRobotWorld
 from tests.conftest import BusRecorder
+from tests.hil.rig import Candump
+from tests.hil.world import DrivePool, ProcessWorld
 
 QUICK_STOP_CW = 0x0002
 
@@ -65,11 +71,37 @@ def rpdo_frames(
 
 
 class Rig:
-    def __init__(self, channel: str, tmp_path: Path, start: bool = True, **overrides: Any) -> None:
-        self.config = make_config(channel, tmp_path, **overrides)
+    def __init__(
+        self,
+        channel: str,
+        tmp_path: Path,
+        start: bool = True,
+        *,
+        interface: str = "virtual",
+        capture: Path | None = None,
+        pool: DrivePool | None = None,
+        **overrides: Any,
+    ) -> None:
+        self.config = make_config(channel, tmp_path, can__interface=interface, **overrides)
         self._stack = ExitStack()
-        self.recorder = self._stack.enter_context(_Closing(BusRecorder(channel)))
-        self.world = self._stack.enter_context(SimRobotWorld(self.config))
+        self.world: SimRobotWorld | ProcessWorld
+        try:
+            if interface == "virtual":
+                self.recorder = self._stack.enter_context(_Closing(BusRecorder(channel)))
+                self.world = self._stack.enter_context(SimRobotWorld(self.config))
+            else:
+                if capture is not None:
+                    capture.parent.mkdir(parents=True, exist_ok=True)
+                    self._stack.enter_context(_Closing(Candump(capture, channel)))
+                self.recorder = self._stack.enter_context(
+                    _Closing(BusRecorder(channel, interface=interface))
+                )
+                self.world = self._stack.enter_context(
+                    ProcessWorld(self.config, tmp_path / "drives", pool)
+                )
+        except BaseException:
+            self._stack.close()
+            raise
         self.audit_path = self.config.audit.path
         self.ctrl: RobotController | None = None
         if start:

@@ -1,6 +1,11 @@
-"""The 14 safety behaviours of DESIGN.md, each its own test, on the virtual CAN bus with the
-simulated drives: assertions on the frames seen on the bus, the controller's state and the
-simulators' ground truth."""
+"""The safety behaviours of DESIGN.md, each its own test: assertions on the frames seen on the
+bus, the controller's state and the simulators' ground truth.
+
+Every test runs on two buses (as python-can's back-to-back tests run one body on each
+interface): python-can's ``virtual`` bus with the simulated drives in this process, and, under
+``-m hil``, the kernel's SocketCAN ``vcan0`` with each drive a process of its own
+(``tests.hil.world``), a candump-style capture of each such test kept in ``var/hil/<run>/``
+(its path printed when the test fails)."""
 
 from __future__ import annotations
 
@@ -8,7 +13,9 @@ import contextlib
 import math
 import struct
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,15 +31,59 @@ from protocol.errors import (
 )
 from protocol.messages import RobotMode
 from simulators.cia402.statemachine import State402
+from tests.hil.rig import (
+    HIL_REQUIRED,
+    HIL_TIMING,
+    RUN_DIR,
+    VCAN,
+    hil_required,
+    vcan_missing_reason,
+)
+from tests.hil.world import DrivePool
 from tests.robot_rig import QUICK_STOP_CW, Rig, rpdo_frames, wait_for
 
 JOINTS = ("ry", "rx", "rz", "d")
 ENABLED = State402.OPERATION_ENABLED
+HIL_DRIVE_TICK_HZ = 50.0  # sim.tick_hz's lowest: 4 drive processes in a one-CPU guest
+
+
+@pytest.fixture(scope="module")
+def drive_pool() -> Iterator[DrivePool]:
+    """The drive processes of this module's vcan0 runs (started by the first one)."""
+    pool = DrivePool(RUN_DIR / "safety-drives")
+    try:
+        yield pool
+    finally:
+        pool.close()
+
+
+@pytest.fixture(params=["virtual", pytest.param("socketcan", marks=pytest.mark.hil)])
+def bus(request: pytest.FixtureRequest, channel: str) -> dict[str, Any]:
+    """``Rig`` arguments of one bus: python-can's virtual one, or vcan0 (hil) at the hil suite's
+    timing (``HIL_TIMING``: a quarter of sim.toml's rates; the drive processes tick at the
+    config's lowest rate), which the tests' bounds are computed from."""
+    if request.param == "virtual":
+        return {"channel": channel}
+    reason = vcan_missing_reason(VCAN)
+    if reason is not None:
+        if hil_required():
+            pytest.fail(f"{HIL_REQUIRED} is set but {reason}")
+        pytest.skip(reason)
+    capture = RUN_DIR / f"safety-{request.node.name}.asc"
+    request.node.hil_capture_path = capture
+    return {
+        "channel": VCAN,
+        "interface": "socketcan",
+        "capture": capture,
+        "pool": request.getfixturevalue("drive_pool"),
+        "sim__tick_hz": HIL_DRIVE_TICK_HZ,
+        **HIL_TIMING,
+    }
 
 
 @pytest.fixture
-def rig(channel: str, tmp_path: Path):  # type: ignore[no-untyped-def]
-    with Rig(channel, tmp_path) as r:
+def rig(bus: dict[str, Any], tmp_path: Path):  # type: ignore[no-untyped-def]
+    with Rig(tmp_path=tmp_path, **bus) as r:
         wait_for(lambda: r.c.mode is RobotMode.DISABLED, what="start-up")
         yield r
 
@@ -354,9 +405,9 @@ def test_11_stop_from_any_state(rig: Rig, when: str) -> None:
 
 # 12 --------------------------------------------------------------------------------------------
 def test_12_restart_drives_disabled_every_state_read_before_enable(
-    channel: str, tmp_path: Path
+    bus: dict[str, Any], tmp_path: Path
 ) -> None:
-    with Rig(channel, tmp_path) as r:
+    with Rig(tmp_path=tmp_path, **bus) as r:
         wait_for(lambda: r.c.mode is RobotMode.DISABLED, what="start-up")
         r.enable_and_home()
         assert all(r.world.truth(j).state is ENABLED for j in JOINTS)

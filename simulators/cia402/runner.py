@@ -25,17 +25,24 @@ def run_drives(
     rate_hz: float = 500.0,
     seed: int = 0,
     encoder_noise_counts: float = 0.0,
+    position_counts: Sequence[float] | None = None,
     stop_event: threading.Event | None = None,
 ) -> None:
     """Run one simulated drive per node id (all on one shared :class:`SimBus`) until stopped.
 
     Blocks until SIGINT or SIGTERM (handlers installed only when called from the main thread)
-    or until ``stop_event`` is set. Drive ``k`` uses seed ``seed + k``.
+    or until ``stop_event`` is set. Drive ``k`` uses seed ``seed + k`` and starts at true motor
+    position ``position_counts[k]`` (default 0).
     """
     if not node_ids:
         raise SimDriveError("no node ids given")
     if len(set(node_ids)) != len(node_ids):
         raise SimDriveError(f"duplicate node ids in {list(node_ids)}")
+    if position_counts is not None and len(position_counts) != len(node_ids):
+        raise SimDriveError(
+            f"position_counts has {len(position_counts)} values for {len(node_ids)} node ids"
+        )
+    starts = list(position_counts) if position_counts is not None else [0.0] * len(node_ids)
     stop = stop_event if stop_event is not None else threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -58,6 +65,7 @@ def run_drives(
                         bus=bus,
                         seed=seed + k,
                         encoder_noise_counts=encoder_noise_counts,
+                        position_counts=starts[k],
                     )
                 )
                 for k, node_id in enumerate(node_ids)

@@ -1,27 +1,27 @@
 """Fixtures of the hil suite: skip without vcan0, one capture file per test (its path printed
-when the test fails; can-utils' candump logs the bus, python-can writes the ASC file), the
-simulated drives as processes (shared, restarted when killed)."""
+when the test fails, by tests/conftest.py; can-utils' candump logs the bus, python-can writes
+the ASC file), the simulated drives as processes (shared, restarted when killed)."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Generator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from tests.hil.rig import (
-    CAPTURE_DIR,
+    HIL_REQUIRED,
     NODES,
+    RUN_DIR,
     VCAN,
     Allowance,
     Capture,
     DriveProcesses,
+    hil_required,
     vcan_missing_reason,
 )
 
-_RUN_DIR = CAPTURE_DIR / time.strftime("%Y%m%d-%H%M%S")
-_FAILED_CAPTURES: list[str] = []
+_RUN_DIR = RUN_DIR
 _ALLOWANCE: list[Allowance] = []
 
 
@@ -29,37 +29,24 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     reason = vcan_missing_reason(VCAN)
     if reason is None:
         return
+    if hil_required():
+        raise pytest.UsageError(f"{HIL_REQUIRED} is set but {reason}")
     skip = pytest.mark.skip(reason=reason)
     for item in items:
         if "hil" in item.keywords:
             item.add_marker(skip)
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(
-    item: pytest.Item, call: pytest.CallInfo[None]
-) -> Generator[None, pytest.TestReport, None]:
-    outcome = yield
-    report: pytest.TestReport = outcome.get_result()
-    path = getattr(item, "hil_capture_path", None)
-    if path is not None and report.failed:
-        report.sections.append(("hil capture", f"candump-style capture of this test: {path}"))
-        if str(path) not in _FAILED_CAPTURES:
-            _FAILED_CAPTURES.append(str(path))
-
-
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     for a in _ALLOWANCE:
         terminalreporter.section("hil timing")
         terminalreporter.write_line(str(a))
-    if _FAILED_CAPTURES:
-        terminalreporter.section("hil captures of failed tests")
-        for p in _FAILED_CAPTURES:
-            terminalreporter.write_line(p)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def drive_procs() -> Iterator[DriveProcesses]:
+    """The four drive processes of this module's tests, ended with the module: the safety
+    tests on vcan0 (tests/test_robot_safety.py) start drives of the same node ids."""
     procs = DriveProcesses(NODES, _RUN_DIR / "logs")
     try:
         yield procs
@@ -67,7 +54,7 @@ def drive_procs() -> Iterator[DriveProcesses]:
         procs.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def allowance(drive_procs: DriveProcesses, request: pytest.FixtureRequest) -> Allowance:
     """The scheduling allowance of this guest (:class:`Allowance`), measured once, before the
     first test that needs it, with the drives up; printed and added to the timing bounds."""

@@ -28,6 +28,8 @@ from drivers.cia402 import State, decode_state
 VCAN = "vcan0"
 ROOT = Path(__file__).resolve().parents[2]
 CAPTURE_DIR = ROOT / "var" / "hil"
+#: this run's captures and logs
+RUN_DIR = CAPTURE_DIR / time.strftime("%Y%m%d-%H%M%S")
 PYTHON = sys.executable
 NODES = (1, 2, 3, 4)
 MASTER_ID = 127
@@ -60,6 +62,15 @@ def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "cond
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
         time.sleep(POLL_S)
+
+
+#: set (to 1) where vcan0 must be there, as in scripts/hil-uml's guest: a missing bus then fails
+#: the run instead of skipping every hil test (a run that tested nothing must not pass)
+HIL_REQUIRED = "TRUSBOT_HIL_REQUIRE"
+
+
+def hil_required() -> bool:
+    return os.environ.get(HIL_REQUIRED, "") not in ("", "0")
 
 
 def vcan_missing_reason(channel: str = VCAN) -> str | None:
@@ -240,9 +251,7 @@ class Allowance:
         )
 
     @classmethod
-    def measure(
-        cls, capture: Capture, nodes: Sequence[int], duration_s: float = 6.0
-    ) -> Allowance:
+    def measure(cls, capture: Capture, nodes: Sequence[int], duration_s: float = 6.0) -> Allowance:
         period_s = 1.0 / HIL_TIMING["loop__rate_hz"]
         hb_s = HIL_TIMING["drive__heartbeat_ms"] / 1e3
         # requests from a socket of their own: the capture's socket sees them on the wire
