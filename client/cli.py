@@ -543,6 +543,87 @@ def robot_take_control(
         _fail(exc)
 
 
+@robot_app.command("check-capture")
+def robot_check_capture(
+    capture: Annotated[Path | None, typer.Argument(
+        help="A capture file (candump -L .log, .asc, .blf...); omit with --live.")] = None,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML config file.")] = None,
+    sim: Annotated[bool, typer.Option("--sim", help="The embedded sim config.")] = False,
+    live: Annotated[str | None, typer.Option(
+        "--live", help="Listen on INTERFACE:CHANNEL instead (e.g. socketcan:vcan0, while "
+        "canplayer replays a capture onto it).")] = None,
+    duration: Annotated[float, typer.Option("--duration", min=0.1, help="--live: seconds.")] = 10.0,
+    tolerance: Annotated[float, typer.Option("--tolerance", min=0.0, max=1.0,
+                                             help="Relative rate tolerance.")] = 0.1,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+) -> None:
+    """Check a capture of the robot's CAN bus against the robot config, without drives: the
+    frames decode as the configured nodes' CiA 301/402 traffic, in order, at the configured
+    SYNC, PDO and heartbeat rates. Exit 1 when a problem is found."""
+    import json
+
+    import can
+
+    from drivers.capture_check import Expectations, check_capture, read_capture
+
+    cfg = _load(config, sim)
+    try:
+        expect = Expectations(
+            node_ids=tuple(j.node_id for j in cfg.joints if j.transport == "can"),
+            master_id=cfg.can.master_node_id,
+            sync_hz=cfg.loop.rate_hz,
+            heartbeat_s=cfg.drive.heartbeat_ms / 1000.0,
+            master_heartbeat_s=cfg.drive.master_heartbeat_ms / 1000.0,
+            rate_tolerance=tolerance,
+        )
+    except ValueError as exc:
+        err_console.print(f"error: {exc} (no CAN joint in the config?)")
+        raise typer.Exit(2) from None
+    if (capture is None) == (live is None):
+        err_console.print("error: give a capture FILE or --live INTERFACE:CHANNEL (one of them)")
+        raise typer.Exit(2)
+    if live is not None:
+        interface, sep, channel = live.partition(":")
+        if not sep or not interface or not channel:
+            err_console.print(f"error: --live {live!r}: expected INTERFACE:CHANNEL")
+            raise typer.Exit(2)
+        frames: list[can.Message] = []
+        try:
+            with can.Bus(interface=interface, channel=channel) as bus:
+                err_console.print(f"listening on {interface}:{channel} for {duration:g} s")
+                end = time.monotonic() + duration
+                while (left := end - time.monotonic()) > 0:
+                    m = bus.recv(timeout=min(left, 0.2))
+                    if m is not None:
+                        frames.append(m)
+        except (can.CanError, OSError) as exc:
+            err_console.print(f"error: --live {live}: {exc}")
+            raise typer.Exit(2) from None
+    else:
+        assert capture is not None
+        try:
+            frames = read_capture(capture)
+        except (OSError, ValueError) as exc:
+            err_console.print(f"error: {exc}")
+            raise typer.Exit(2) from None
+    report = check_capture(frames, expect)
+    if as_json:
+        print(json.dumps(report.to_json(), indent=2))
+    else:
+        console.print(f"{report.frames} frames over {report.span_s:.2f} s: "
+                      + ", ".join(f"{k} {v}" for k, v in sorted(report.kinds.items())))
+        if report.sync is not None:
+            console.print(f"SYNC period {report.sync.mean_ms:.2f} ms mean, "
+                          f"{report.sync.max_ms:.2f} ms max (configured "
+                          f"{1e3 / expect.sync_hz:.2f} ms)")
+        for t, n, code in report.emcy:
+            console.print(f"EMCY node {n} 0x{code:04X} at {t:.6f}")
+        for line in report.problems:
+            console.print(f"problem: {line}")
+        console.print("capture OK" if report.ok else "capture NOT OK")
+    raise typer.Exit(0 if report.ok else 1)
+
+
 def record_frames(session: Any, system: str, out: Path, n_frames: int,
                   timeout_s: float = 30.0) -> int:
     """Record ``n_frames`` of the ``guidance/frame`` stream into a PLUS sequence (images,
