@@ -18,7 +18,8 @@ What is judged (each a line of :attr:`CaptureReport.problems`):
   error, EMCY 8, heartbeat 1, SYNC 0 or 1);
 * the mean SYNC period is within ``rate_tolerance`` of ``1/sync_hz`` and no gap between SYNCs
   exceeds ``max_gap_periods`` periods;
-* while a node's RPDO1s (TPDO1s, TPDO2s) flow, it gets one per SYNC (within ``rate_tolerance``);
+* while a node's RPDO1s (TPDO1s, TPDO2s) flow (runs without a pause of 3 SYNC periods: RPDO1s
+  flow only while the robot is powered), it gets one per SYNC (within ``rate_tolerance``);
 * each node's mean heartbeat period is within ``rate_tolerance`` of the configured one (the
   master's between its period and its period plus one SYNC period: it sends at the first loop
   cycle due), and no heartbeat gap reaches the loss bound (``loss_periods`` periods). A
@@ -140,12 +141,25 @@ def read_capture(path: Path) -> list[can.Message]:
         return list(reader)
 
 
-def _per_sync(times: Sequence[float], syncs: Sequence[float]) -> float | None:
-    """Frames per SYNC over the span the frames flow (first to last)."""
-    if len(times) < 2:
-        return None
-    n_sync = sum(1 for s in syncs if times[0] <= s <= times[-1])
-    return len(times) / n_sync if n_sync else None
+def _per_sync(times: Sequence[float], syncs: Sequence[float], period_s: float) -> float | None:
+    """Frames per SYNC while the frames flow: over each run of them (a pause longer than
+    3 SYNC periods ends a run: RPDO1s flow only while the robot is powered)."""
+    runs: list[list[float]] = []
+    for t in times:
+        if runs and t - runs[-1][-1] <= 3 * period_s:
+            runs[-1].append(t)
+        else:
+            runs.append([t])
+    n_frames = n_sync = 0
+    for run in runs:
+        if len(run) < 2:
+            continue
+        n_frames += len(run)
+        # each frame's own SYNC is within half a period of it (a TPDO answers the SYNC just
+        # before it, the master's RPDO1 precedes the SYNC of its cycle)
+        lo, hi = run[0] - period_s / 2, run[-1] + period_s / 2
+        n_sync += sum(1 for s in syncs if lo <= s <= hi)
+    return n_frames / n_sync if n_sync else None
 
 
 def check_capture(frames: Iterable[can.Message], expect: Expectations) -> CaptureReport:
@@ -256,7 +270,7 @@ def check_capture(frames: Iterable[can.Message], expect: Expectations) -> Captur
         ("TPDO2", tpdo2, rep.tpdo2_per_sync),
     ):
         for n, times in flows.items():
-            r = _per_sync(times, syncs)
+            r = _per_sync(times, syncs, period_ms / 1e3)
             if r is None:
                 continue
             out[n] = r

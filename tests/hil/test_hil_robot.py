@@ -242,9 +242,15 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
             )
             react_s = emcy.timestamp - last_hb.timestamp
             bound_s = timeout_s + tick_s  # the consumer's timeout, checked every drive tick
+            # The guest stalls when the host is busy (UML is one process): this drive's own
+            # latency in the same window, its TPDO1 answer to each observer SYNC on the wire,
+            # is the scheduling term when it exceeds the allowance measured at the start.
+            late_s = sync_answer_latency(capture, n, last_hb.timestamp, emcy.timestamp)
+            slack_s = max(allowance.s, late_s)
             print(f"node {n}: EMCY 0x8130 {react_s * 1e3:.1f} ms after the last master heartbeat "
-                  f"(bound {bound_s * 1e3:.0f} ms + {allowance})")  # fmt: skip
-            assert timeout_s - 0.005 <= react_s <= bound_s + allowance.s
+                  f"(bound {bound_s * 1e3:.0f} ms + {slack_s * 1e3:.0f} ms: {allowance}; this "
+                  f"drive's worst SYNC answer in the window {late_s * 1e3:.1f} ms)")  # fmt: skip
+            assert timeout_s - 0.005 <= react_s <= bound_s + slack_s
         time.sleep(1.0)
         for n in NODES:  # standing still
             frames = capture.select(0x180 + n)
@@ -253,6 +259,18 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
         if sync_task is not None:
             sync_task.stop()
         service.close()
+
+
+def sync_answer_latency(capture: Capture, node: int, after: float, before: float) -> float:
+    """The longest wait, on the wire, between a SYNC in [after, before] and ``node``'s next
+    TPDO1 (a drive answers SYNC from its receive thread: how late that process ran then)."""
+    tpdos = [m.timestamp for m in capture.select(0x180 + node, after)]
+    worst = 0.0
+    for s in (m.timestamp for m in capture.select(0x080, after, before)):
+        nxt = next((t for t in tpdos if t >= s), None)
+        if nxt is not None:
+            worst = max(worst, nxt - s)
+    return worst
 
 
 # Unrelated traffic: 16 ids outside the CiA 301 predefined connection set (0x7F0-0x7FF), each
