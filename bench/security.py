@@ -9,7 +9,8 @@ TCP in the same process and run.
   ``alive/ws1``, takes control, starts a slow move and keeps renewing the motion watchdog) is
   killed; from just before ``kill`` to the robot service's ``-> stopped`` event (its wall clock,
   same host), p50/p99/max. ``SIGKILL``: the link closes at once. ``SIGSTOP``: a frozen process
-  or pulled cable, found when its announced lease (``ZenohSettings.lease_ms``) runs out.
+  or pulled cable, found when its beats (every 50 ms) stop for ``[access]
+  deadman_timeout_ms`` (200 ms; before the beats, the announced lease ``lease_ms``, 2 s).
 * ``rpc_ratio_tls_acl``: median round trip of ``state`` over TLS + ACL divided by the same over
   plain TCP, interleaved query by query.
 * ``hostile``: per robot command, hostile payloads sent as ws1 (the commander, so only
@@ -278,7 +279,10 @@ def main() -> None:
         stack.callback(secure.close)
         s_sec = stack.enter_context(open_session(_identity(layout, "ws1")))
         op = RobotClient(s_sec, client_id="ws1", timeout_s=5.0)
-        out: dict[str, Any] = {"lease_ms": LEASE_MS}
+        out: dict[str, Any] = {
+            "lease_ms": LEASE_MS,
+            "deadman_timeout_ms": secure.config.access.deadman_timeout_ms,
+        }
         port = _free_port()
         with ExitStack() as baseline:  # the plain service only for the round-trip baseline
             plain = Service(tmp, "bench-plain", ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"]))

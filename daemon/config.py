@@ -584,6 +584,16 @@ class AccessSettings(Strict):
     delegates: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]] = ["guidance"]
     """Clients that command the robot on behalf of its commander (the guidance service during
     a job, which checks that the job's starter is the commander); never become commander."""
+    deadman_timeout_ms: Annotated[int, Field(ge=100, le=5000)] = 200
+    """The motion dead-man (DESIGN safety 15): a client that has declared its presence sends a
+    liveness beat every 50 ms (``protocol.presence.BEAT_PERIOD_S``); when none arrived from the
+    client that commands the running motion (or started the running job) for this long, the
+    motion quick-stops and latches STOPPED (the job is cancelled), and nothing resumes when the
+    client comes back. The trade-off: shorter stops a frozen or cut-off client sooner (at
+    sim.toml's top speeds, 30-45 deg/s and 20 mm/s, 200 ms is 6-9 degrees and 4 mm; before
+    this, a frozen client kept the robot moving for the zenoh lease, 1.9 s); longer tolerates
+    more network delay and client stalls (a GIL-bound client, a link losing beats) before a
+    false stop. At least 2 beat periods."""
 
 
 class SupervisionSettings(Strict):

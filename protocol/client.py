@@ -36,6 +36,7 @@ from protocol.messages import (
     SetInterlockRequest,
     TakeControlRequest,
 )
+from protocol.presence import Presence
 
 R = TypeVar("R", bound=BaseModel)
 
@@ -91,11 +92,13 @@ class RobotClient:
         """This client (a delegate: the guidance service) moving the robot for ``client``."""
         return RobotClient(self.session, self.keys.system, self.client_id, self.timeout_s, client)
 
-    def declare_presence(self) -> zenoh.LivelinessToken:
-        """Declare ``alive/<client_id>``: from then on the robot service stops any motion this
-        client commands as soon as the token disappears (process crash, network lost: within
-        the zenoh lease). Keep the returned token; ``undeclare()`` it when done."""
-        return self.session.liveliness().declare_token(self.keys.alive(self.client_id))
+    def declare_presence(self) -> Presence:
+        """Declare ``alive/<client_id>`` and beat on it (:class:`protocol.presence.Presence`):
+        from then on the robot service stops any motion this client commands as soon as the
+        token disappears (process crash, closed link) or its beats stop for the dead-man
+        timeout (a frozen process, a hung or cut link). Keep the returned object;
+        ``undeclare()`` it when done."""
+        return Presence(self.session, self.keys.alive(self.client_id))
 
     def _cmd(self, name: str, request: Request, timeout_s: float | None = None) -> CommandReply:
         return call(

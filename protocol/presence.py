@@ -1,5 +1,8 @@
-"""The services' side of the dead-man: who is still there (``alive/<client id>`` liveliness
-tokens, DESIGN.md and docs/security.md).
+"""The dead-man: who is still there. A client's :class:`Presence` holds its ``alive/<client
+id>`` liveliness token and puts a liveness beat on the same key every :data:`BEAT_PERIOD_S`;
+the services stop what a client commands when its token goes (crash, closed link: within the
+zenoh lease) or when its beats stop for the dead-man timeout (a frozen process, a hung or cut
+link: ``access.deadman_timeout_ms``, DESIGN.md safety 15, docs/security.md).
 
 A token's disappearance is not by itself proof that its client is gone. Several sessions can
 hold the same name: two processes of one identity, or the next CLI command of a user, whose
@@ -19,6 +22,9 @@ from collections.abc import Callable
 import zenoh
 
 log = logging.getLogger(__name__)
+
+#: A client's beat period: 20 Hz, so a 200 ms dead-man timeout spans 4 beats.
+BEAT_PERIOD_S = 0.05
 
 GoneFn = Callable[[str, float], object]
 """``on_gone(client, gone_at)``: ``gone_at`` is the monotonic time the token was seen to go."""
@@ -65,4 +71,73 @@ def watch_presence(
     return session.liveliness().declare_subscriber(prefix + "*", on_sample)
 
 
-__all__ = ["GoneFn", "report_if_gone", "still_held", "watch_presence"]
+class Presence:
+    """A client's presence: the liveliness token ``key`` and, from a thread of its own, a
+    beat (an empty put) on the same key every ``period_s``, the first one at once. The beat
+    thread only puts: it stalls only if the whole process does, which is what it reports.
+    ``undeclare()`` (safe twice) stops both; the token's disappearance then tells the
+    services at once, and the missing beats within their timeout."""
+
+    def __init__(self, session: zenoh.Session, key: str, period_s: float = BEAT_PERIOD_S) -> None:
+        self.key = key
+        self.period_s = period_s
+        self.beats = 0
+        self._token = session.liveliness().declare_token(key)
+        self._pub = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"beat {key}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self._pub.put(b"")
+                self.beats += 1
+            except Exception:  # a closed session: the services see the silence
+                log.exception("beat on %s failed", self.key)
+                return
+            next_t += self.period_s
+            delay = next_t - time.monotonic()
+            if delay < 0:  # late (the process stalled): beat on from now, no burst
+                next_t = time.monotonic()
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def undeclare(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for close in (self._pub.undeclare, self._token.undeclare):
+            try:
+                close()
+            except Exception:  # the session may be closed already
+                log.debug("undeclaring %s", self.key, exc_info=True)
+
+
+def watch_beats(
+    session: zenoh.Session, prefix: str, on_beat: Callable[[str], object]
+) -> zenoh.Subscriber:
+    """Subscribe to the beats under ``<prefix>*``; ``on_beat(client)`` runs on zenoh's thread
+    and must only record the time."""
+    n = len(prefix)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            on_beat(str(sample.key_expr)[n:])
+
+    return session.declare_subscriber(prefix + "*", on_sample)
+
+
+__all__ = [
+    "BEAT_PERIOD_S",
+    "GoneFn",
+    "Presence",
+    "report_if_gone",
+    "still_held",
+    "watch_beats",
+    "watch_presence",
+]

@@ -43,6 +43,7 @@ def arm6_config(channel: str, tmp_path: Path, **guidance: Any) -> RobotConfig:
     # production periods (trusbot up --sim --config daemon/sim_arm6.toml: 200 ms).
     data["drive"]["heartbeat_ms"] = 1000
     data["drive"]["master_timeout_ms"] = 4000
+    data["access"]["deadman_timeout_ms"] = 4000  # the beat threads stall with the rest
     data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{guidance_port}"]
     data["guidance"]["zenoh"]["connect"] = [f"tcp/127.0.0.1:{robot_port}"]
     data["guidance"]["storage_dir"] = tmp_path / "guidance"

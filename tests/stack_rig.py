@@ -45,6 +45,10 @@ def stack_config(channel: str, tmp_path: Path, **overrides: Any) -> RobotConfig:
     robot_port, guidance_port = free_port(), free_port()
     overrides.setdefault("drive__heartbeat_ms", 1000)
     overrides.setdefault("drive__master_timeout_ms", 4000)
+    # the same stalls would starve the beat threads of the in-process clients (the guidance
+    # delegate's, a test's presence): the motion dead-man is tests/test_robot_safety.py's and
+    # tests/test_robot_service.py's, at the default 200 ms
+    overrides.setdefault("access__deadman_timeout_ms", 4000)
     cfg = make_config(channel, tmp_path, port=robot_port, **overrides)
     data = cfg.model_dump(mode="python")
     data["guidance"]["zenoh"]["listen"] = [f"tcp/127.0.0.1:{guidance_port}"]

@@ -45,3 +45,27 @@ def test_a_job_started_after_the_token_went_goes_on() -> None:
     release.set()
     jobs.join()
     assert job.state is JobState.DONE
+
+
+def test_a_silent_starter_has_its_job_cancelled_and_the_robot_stopped() -> None:
+    """Safety 15 for jobs: the starter's beats stop (a frozen workstation, a cut link)."""
+    jobs, stops, release = _runner()
+    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
+    t0 = time.monotonic()
+    jobs.starter_beat("ws1")
+    jobs.starter_beat("viewer")
+    assert jobs.check_beats(0.2, now=t0 + 0.1) is None  # within the timeout
+    assert jobs.check_beats(0.2, now=t0 + 0.5) is job  # silent for longer
+    jobs.join()
+    assert job.state is JobState.CANCELLED and stops == [f"cancel of job {job.id}"]
+
+
+def test_a_starter_that_never_beat_is_left_to_its_token() -> None:
+    jobs, stops, release = _runner()
+    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
+    jobs.starter_beat("viewer")  # another client's beats, long ago
+    assert jobs.check_beats(0.2, now=time.monotonic() + 10.0) is None
+    assert job.state is JobState.RUNNING and stops == []
+    release.set()
+    jobs.join()
+    assert job.state is JobState.DONE

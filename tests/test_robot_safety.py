@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import struct
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,6 +31,7 @@ from protocol.errors import (
     WrongStateError,
 )
 from protocol.messages import RobotMode
+from protocol.presence import BEAT_PERIOD_S
 from simulators.cia402.statemachine import State402
 from tests.hil.rig import (
     HIL_REQUIRED,
@@ -275,6 +277,98 @@ def test_6_commands_from_the_commander_keep_motion_going(homed: Rig) -> None:
     while (homed.c.state("ws1").last_motion or {}).get("move_id") != move_id:
         time.sleep(0.05)
     assert homed.c.state().last_motion["result"] == "done"  # type: ignore[index]
+
+
+# 15 --------------------------------------------------------------------------------------------
+class _Beats:
+    """A client's liveness beats into the controller at ``BEAT_PERIOD_S`` (what the robot
+    service does with each ``alive/<client>`` put), until ``silence()``."""
+
+    def __init__(self, rig: Rig, client: str) -> None:
+        self.rig, self.client = rig, client
+        self.last = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.rig.c.client_beat(self.client)
+            self.last = time.monotonic()
+            self._stop.wait(BEAT_PERIOD_S)
+
+    def silence(self) -> float:
+        self._stop.set()
+        self._thread.join()
+        return self.last
+
+    def __enter__(self) -> _Beats:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.silence()
+
+
+def test_15_silent_commander_stops_its_motion_and_it_does_not_resume(homed: Rig) -> None:
+    homed.c.take_control("ws1", "test: ws1 commands")
+    beats = _Beats(homed, "ws1")
+    try:
+        _silent_commander(homed, beats)
+    finally:
+        beats.silence()
+
+
+def _silent_commander(homed: Rig, beats: _Beats) -> None:
+    _, move_id, duration = homed.c.move_joints("ws1", _deg(30, 20, 80, 90), 0.5, 60.0)
+    assert duration > 3.0
+    time.sleep(1.0)
+    assert homed.c.mode is RobotMode.MOVING  # beating: the motion goes on
+    last_beat = beats.silence()  # frozen, or its link cut
+    wait_for(lambda: homed.c.mode is RobotMode.STOPPED, timeout_s=3.0, what="dead-man stop")
+    def stops() -> list[dict[str, Any]]:
+        return [
+            r
+            for r in read_audit(homed.audit_path)
+            if r["kind"] == "rejection" and "silent for" in r["message"]
+        ]
+
+    wait_for(lambda: bool(stops()), timeout_s=5.0, what="the dead-man record (written behind)")
+    stop = stops()[-1]
+    timeout_s = homed.config.access.deadman_timeout_ms / 1000
+    period_s = 1.0 / homed.config.loop.rate_hz
+    silent_s = stop["mono_time"] - last_beat
+    # not before the timeout, and at the first loop cycle after it (+ scheduling on a shared
+    # machine: the loop's wake-up lateness, as in test 4)
+    assert timeout_s <= silent_s <= timeout_s + period_s + 0.1, silent_s
+    assert "ws1" in stop["message"] and stop["details"]["move_id"] == move_id
+    assert (homed.c.state().last_motion or {}).get("result") == "stopped"
+    for name in JOINTS:
+        wait_for(
+            lambda n=name: homed.world.truth(n).state is not ENABLED,
+            timeout_s=3.0,
+            what=f"{name} stopped",
+        )
+    # the client comes back: nothing moves until a person clears and commands again
+    with _Beats(homed, "ws1"):
+        time.sleep(0.5)
+        assert homed.c.mode is RobotMode.STOPPED
+        assert all(homed.world.truth(n).state is not ENABLED for n in JOINTS)
+
+
+def test_15_a_beating_commander_keeps_its_motion_and_others_silence_is_ignored(
+    homed: Rig,
+) -> None:
+    homed.c.take_control("ws1", "test: ws1 commands")
+    with _Beats(homed, "ws1"):
+        _Beats(homed, "viewer").silence()  # someone else goes silent: not the commander
+        _, move_id, _ = homed.c.move_joints("ws1", _deg(10, 5, 20, 30), 1.0, 60.0)
+        wait_for(
+            lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
+            timeout_s=20.0,
+            what="move end",
+        )
+        assert (homed.c.state().last_motion or {}).get("result") == "done"
+        assert homed.c.mode is RobotMode.ENABLED
 
 
 # 7 ---------------------------------------------------------------------------------------------

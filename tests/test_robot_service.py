@@ -9,10 +9,12 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from zenoh import ext as zext
 
+from daemon.audit import read_audit
 from protocol.client import RobotClient
 from protocol.codec import decode
 from protocol.errors import (
@@ -175,41 +177,63 @@ def test_events_published_for_commands(svc: ServiceRig) -> None:
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
 def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig, how: str) -> None:
-    """The commanding workstation process dies during a move: its liveliness token vanishes
-    and the robot quick-stops and latches STOPPED.
+    """The commanding workstation process dies or freezes during a move: the robot
+    quick-stops, latches STOPPED, names the client in the audit log, and stays stopped when a
+    frozen client resumes (safety 15).
 
-    - SIGKILL (crash): the kernel closes the TCP link at once. Bound asserted: 1 s.
-    - SIGSTOP (frozen, or a pulled cable: the link stays up but nothing arrives): the robot's
-      session drops the link when the workstation's announced lease runs out
-      (``ZenohSettings.lease_ms``, 2 s). Bound asserted: lease + 1 s. The workstation's motion
-      watchdog (60 s here) is not what stops it."""
+    - SIGKILL (crash): the kernel closes the TCP link at once and the liveliness token goes.
+      Bound asserted: 1 s.
+    - SIGSTOP (frozen, or a pulled cable: the link stays up but nothing arrives): its beats
+      stop; the robot stops at the first loop cycle after ``access.deadman_timeout_ms``
+      (200 ms) without one, where the zenoh lease (2 s) used to be the only bound. Bound
+      asserted, on the audit's clock: the timeout + one beat period (the last beat came at most
+      that long before the freeze) + one loop period + 100 ms of scheduling on a shared
+      2-core machine. The workstation's motion watchdog (60 s here) is not what stops it."""
     import os
     import signal
     import subprocess
     import sys
 
-    from protocol.zenoh_config import LEASE_MS
+    from protocol.presence import BEAT_PERIOD_S
 
     root = Path(__file__).resolve().parents[1]
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.deadman_client", f"tcp/127.0.0.1:{ready.port}"],
         cwd=root, stdout=subprocess.PIPE, text=True,
     )
+    cfg = ready.config
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "READY"
         wait_for(lambda: ready.client.state().mode is RobotMode.MOVING, what="moving")
         time.sleep(0.5)
-        bound_s = 1.0 if how == "SIGKILL" else LEASE_MS / 1000 + 1.0
+        timeout_s = cfg.access.deadman_timeout_ms / 1000
+        bound_s = 1.0 if how == "SIGKILL" else (
+            timeout_s + BEAT_PERIOD_S + 1.0 / cfg.loop.rate_hz + 0.1
+        )  # fmt: skip
         t_kill = time.monotonic()
         os.kill(proc.pid, getattr(signal, how))
         wait_for(lambda: ready.client.state().mode is RobotMode.STOPPED,
                  timeout_s=bound_s + 2.0, what="dead-man stop")
-        latency = time.monotonic() - t_kill
+        def audited(kind: str, text: str) -> list[dict[str, Any]]:
+            return [r for r in read_audit(cfg.audit.path)
+                    if r["kind"] == kind and text in r["message"]]
+
+        # the audit log is written behind the service: wait for the record, time it by its clock
+        wait_for(lambda: bool(audited("state", "dead-man (ws-deadman")), timeout_s=5.0,
+                 what="the dead-man stop in the audit log")
+        latency = audited("state", "dead-man (ws-deadman")[-1]["mono_time"] - t_kill
+        if how == "SIGSTOP":
+            assert audited("rejection", "ws-deadman silent for"), "the silent client unnamed"
+            os.kill(proc.pid, signal.SIGCONT)  # it comes back, beating and polling again
+            time.sleep(0.5)
+            assert ready.client.state().mode is RobotMode.STOPPED  # nothing resumes by itself
     finally:
         proc.kill()
         proc.wait()
-    assert latency < bound_s, f"{how}: stopped after {latency:.2f} s"
+    assert latency < bound_s, f"{how}: stopped after {latency:.3f} s (bound {bound_s:.3f} s)"
+    if how == "SIGSTOP":  # not before the timeout since the last beat (<= the freeze)
+        assert latency > timeout_s - BEAT_PERIOD_S, f"stopped after {latency:.3f} s"
     st = ready.client.state()
     assert st.last_motion is not None and st.last_motion["result"] == "stopped"
     for name in ("ry", "rx", "rz", "d"):

@@ -97,10 +97,32 @@ class JobRunner:
         self._lock = threading.Lock()
         self._jobs: dict[str, Job] = {}
         self._order: list[str] = []
+        self._beats: dict[str, float] = {}  # client -> monotonic time of its last beat
 
     def running(self) -> Job | None:
         with self._lock:
             return next((j for j in self._jobs.values() if j.state is JobState.RUNNING), None)
+
+    def starter_beat(self, client: str) -> None:
+        """A liveness beat of ``client`` arrived (zenoh's thread: one dict store)."""
+        self._beats[client] = time.monotonic()
+
+    def check_beats(self, timeout_s: float, now: float | None = None) -> Job | None:
+        """The dead-man for jobs (safety 15): the running job's starter beats and has been
+        silent for ``timeout_s``: cancel it (the robot stops first). A starter that never beat
+        is left to its liveliness token."""
+        job = self.running()
+        if job is None:
+            return None
+        now = time.monotonic() if now is None else now
+        last = self._beats.get(job.client)
+        if last is None or now - last <= timeout_s:
+            return None
+        log.warning(
+            "job %s: its starter %s silent for %.0f ms (dead-man timeout %.0f ms); cancelling",
+            job.id, job.client, (now - last) * 1e3, timeout_s * 1e3,
+        )  # fmt: skip
+        return self.starter_gone(job.client, now)
 
     def starter_gone(self, client: str, gone_at: float | None = None) -> Job | None:
         """The dead-man for jobs: the running job's starter vanished (at monotonic time

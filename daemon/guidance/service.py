@@ -65,7 +65,7 @@ from protocol.messages import (
     VolumeReply,
     VolumeRequest,
 )
-from protocol.presence import watch_presence
+from protocol.presence import BEAT_PERIOD_S, Presence, watch_beats, watch_presence
 
 log = logging.getLogger(__name__)
 
@@ -129,14 +129,24 @@ class GuidanceService:
         self._stack.callback(server.close)
         prefix = self.keys.guidance_cmd_base("x").rsplit("/", 1)[0]
         server.add_catch_all(prefix + "/**", {c.key for c in self._commands()})
-        token = session.liveliness().declare_token(self.keys.alive("guidance"))
-        self._stack.callback(token.undeclare)
+        # Our own presence (token and beats): the robot service stops the motions this service
+        # commands for a job when it freezes or its link is cut (safety 15).
+        presence = Presence(session, self.keys.alive("guidance"))
+        self._stack.callback(presence.undeclare)
         # The dead-man for jobs: a job runs only while its starter's alive/<client> token (if
-        # it declared one) exists; the cancel (and its robot stop) runs on its own thread.
+        # it declared one) exists and, if it beats, while its beats keep coming; the cancel
+        # (and its robot stop) runs on its own thread.
         alive_sub = watch_presence(
             session, self.keys.alive_prefix, self.jobs.starter_gone, "job-dead-man"
         )
         self._stack.callback(alive_sub.undeclare)
+        beat_sub = watch_beats(session, self.keys.alive_prefix, self.jobs.starter_beat)
+        self._stack.callback(beat_sub.undeclare)
+        self._beat_watch_stop = threading.Event()
+        watcher = threading.Thread(target=self._watch_beats, name="job-beat-watch", daemon=True)
+        watcher.start()
+        self._stack.callback(lambda: watcher.join(timeout=2.0))
+        self._stack.callback(self._beat_watch_stop.set)
         log.info(
             "guidance service up: instance %s, grabber %s, zenoh listen %s connect %s",
             self.instance,
@@ -144,6 +154,14 @@ class GuidanceService:
             g.zenoh.listen,
             g.zenoh.connect,
         )
+
+    def _watch_beats(self) -> None:
+        timeout_s = self.config.access.deadman_timeout_ms / 1000.0
+        while not self._beat_watch_stop.wait(BEAT_PERIOD_S / 2):
+            try:
+                self.jobs.check_beats(timeout_s)
+            except Exception:  # the watcher must outlive any one failure
+                log.exception("job dead-man check failed")
 
     def _open_grabber(self) -> FrameGrabber:
         gs = self.config.guidance.grabber

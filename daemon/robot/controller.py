@@ -145,6 +145,10 @@ class RobotController:
         self._reply_cache: tuple[tuple[int, int], bytes] | None = None
         self.stats = LoopStats()
         self._period = 1.0 / config.loop.rate_hz
+        # the motion dead-man (safety 15): monotonic time of each client's last liveness beat
+        # (written from zenoh's thread without the lock: one dict store)
+        self._beats: dict[str, float] = {}
+        self._deadman_s = config.access.deadman_timeout_ms / 1000.0
         self._hb_period = config.drive.master_heartbeat_ms / 1000.0
         self._last_step: tuple[np.ndarray, float] | None = None
         self.on_state: Callable[[RobotState], None] | None = None
@@ -322,6 +326,9 @@ class RobotController:
             mode = self._mode
             if mode is not RobotMode.STARTING:
                 self._supervise(now)
+                mode = self._mode
+            if mode in (RobotMode.MOVING, RobotMode.HOMING):
+                self._deadman(now)
                 mode = self._mode
             if mode is RobotMode.MOVING:
                 self._advance(now)
@@ -580,6 +587,32 @@ class RobotController:
     _powered_since: float = 0.0
 
     # ================================================================= commands
+    def client_beat(self, client: str) -> None:
+        """A liveness beat of ``client`` arrived (``protocol.presence.Presence``). From its
+        first beat on, its motions run only while its beats keep coming (safety 15)."""
+        self._beats[client] = time.monotonic()
+
+    def _deadman(self, now: float) -> None:
+        """Lock held, a motion running: stop it when its client beats and has been silent for
+        the dead-man timeout. A client that never beat (no presence declared) is left to its
+        watchdog and its liveliness token."""
+        m = self._motion
+        if m is None:
+            return
+        last = self._beats.get(m.client)
+        if last is None or now - last <= self._deadman_s:
+            return
+        silent_ms = (now - last) * 1e3
+        self.events.emit(
+            "rejection",
+            f"commander {m.client} silent for {silent_ms:.0f} ms (dead-man timeout "
+            f"{self._deadman_s * 1e3:.0f} ms) during {m.kind} {m.move_id}: stopping",
+            client=m.client,
+            move_id=m.move_id,
+            silent_ms=round(silent_ms, 1),
+        )
+        self.stop(f"dead-man ({m.client} silent)")
+
     def client_gone(self, client: str, gone_at: float | None = None) -> bool:
         """The dead-man: the liveliness token of ``client`` disappeared (crash, cable pulled)
         at monotonic time ``gone_at`` (default: now). If it commands the current motion, every
@@ -591,6 +624,8 @@ class RobotController:
         disappearance neither stops that motion nor releases that command."""
         now = time.monotonic()
         gone = now if gone_at is None else min(gone_at, now)
+        if self._beats.get(client, now) <= gone:  # a later session of the name beats on
+            self._beats.pop(client, None)
         with self._lock:
             m = self._motion
             released = self._commander == client and self._commander_seen <= gone

@@ -42,7 +42,7 @@ from protocol.messages import (
     SetInterlockRequest,
     TakeControlRequest,
 )
-from protocol.presence import watch_presence
+from protocol.presence import watch_beats, watch_presence
 
 log = logging.getLogger(__name__)
 
@@ -140,6 +140,9 @@ class RobotService:
         # while some session holds that token (protocol/presence.py).
         alive_sub = watch_presence(session, self.keys.alive_prefix, ctrl.client_gone)
         self._stack.callback(alive_sub.undeclare)
+        # ... and only while their beats keep coming (a frozen client, a cut link: safety 15)
+        beat_sub = watch_beats(session, self.keys.alive_prefix, ctrl.client_beat)
+        self._stack.callback(beat_sub.undeclare)
         # Long-lived objects out of the collector's way: a full collection over them pauses
         # every thread, the control loop included (the usual gc.freeze of real-time Python).
         gc.collect()

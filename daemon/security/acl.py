@@ -221,8 +221,11 @@ def service_acl(service: Identity, peers: Iterable[Identity], ck: CommandKeys) -
                 flow,
                 r.adv,
             )
-        # presence: the peer holds alive/<its name>; everyone may watch alive/*
+        # presence: the peer holds alive/<its name> and beats on it (puts); everyone may
+        # watch alive/*
         acl.allow(sid, "alive", ["liveliness_token"], "ingress", [k.alive(peer.name)])
+        acl.allow(sid, "beat", ["put"], "ingress", [k.alive(peer.name)])
+        acl.allow(sid, "beats", ["declare_subscriber"], "egress", [alive_all])
         acl.allow(sid, "alive", ["liveliness_token", "reply"], "egress", [k.alive(service.name)])
         acl.allow(
             sid,
@@ -271,6 +274,8 @@ def _as_client(acl: _Acl, svc: Identity, me: Identity, ck: CommandKeys) -> None:
             r.adv,
         )
     acl.allow(sid, "alive", ["liveliness_token"], "egress", [k.alive(me.name)])
+    acl.allow(sid, "beat", ["put"], "egress", [k.alive(me.name)])
+    acl.allow(sid, "beats", ["declare_subscriber"], "ingress", [alive_all])
     acl.allow(sid, "alive", ["liveliness_token", "reply"], "ingress", [k.alive(svc.name)])
     acl.allow(
         sid, "watch", ["liveliness_query", "declare_liveliness_subscriber"], "egress", [alive_all]
