@@ -69,3 +69,18 @@ def test_a_starter_that_never_beat_is_left_to_its_token() -> None:
     release.set()
     jobs.join()
     assert job.state is JobState.DONE
+
+
+def test_a_starter_whose_beats_had_stopped_before_the_job_is_left_to_its_token() -> None:
+    """A stale beat of the name (an earlier session: the previous CLI process of a user, or
+    a CLI run in the same test process) does not cancel a job a later session without
+    presence started."""
+    jobs, stops, release = _runner()
+    jobs.starter_beat("ws1")
+    time.sleep(0.3)  # its beats ended longer than the timeout before the job
+    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
+    assert jobs.check_beats(0.2) is None
+    assert job.state is JobState.RUNNING and stops == []
+    release.set()
+    jobs.join()
+    assert job.state is JobState.DONE

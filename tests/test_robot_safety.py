@@ -355,6 +355,21 @@ def _silent_commander(homed: Rig, beats: _Beats) -> None:
         assert all(homed.world.truth(n).state is not ENABLED for n in JOINTS)
 
 
+def test_15_beats_that_ended_before_the_motion_do_not_stop_it(homed: Rig) -> None:
+    """A stale beat of the name (an earlier session that had presence) does not stop the
+    motion of a later session without presence: that one is left to its token."""
+    homed.c.take_control("ws1", "test: ws1 commands")
+    _Beats(homed, "ws1").silence()
+    time.sleep(homed.config.access.deadman_timeout_ms / 1000 + 0.1)
+    _, move_id, _ = homed.c.move_joints("ws1", _deg(10, 5, 20, 30), 1.0, 60.0)
+    wait_for(
+        lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
+        timeout_s=20.0,
+        what="move end",
+    )
+    assert (homed.c.state().last_motion or {}).get("result") == "done"
+
+
 def test_15_a_beating_commander_keeps_its_motion_and_others_silence_is_ignored(
     homed: Rig,
 ) -> None:

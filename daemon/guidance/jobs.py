@@ -108,15 +108,16 @@ class JobRunner:
         self._beats[client] = time.monotonic()
 
     def check_beats(self, timeout_s: float, now: float | None = None) -> Job | None:
-        """The dead-man for jobs (safety 15): the running job's starter beats and has been
-        silent for ``timeout_s``: cancel it (the robot stops first). A starter that never beat
-        is left to its liveliness token."""
+        """The dead-man for jobs (safety 15): the running job's starter was beating when the
+        job started and has now been silent for ``timeout_s``: cancel it (the robot stops
+        first). A starter that never beat, or had stopped beating before the job started (a
+        later session of that name without presence), is left to its liveliness token."""
         job = self.running()
         if job is None:
             return None
         now = time.monotonic() if now is None else now
         last = self._beats.get(job.client)
-        if last is None or now - last <= timeout_s:
+        if last is None or last < job.started - timeout_s or now - last <= timeout_s:
             return None
         log.warning(
             "job %s: its starter %s silent for %.0f ms (dead-man timeout %.0f ms); cancelling",

@@ -593,14 +593,16 @@ class RobotController:
         self._beats[client] = time.monotonic()
 
     def _deadman(self, now: float) -> None:
-        """Lock held, a motion running: stop it when its client beats and has been silent for
-        the dead-man timeout. A client that never beat (no presence declared) is left to its
-        watchdog and its liveliness token."""
+        """Lock held, a motion running: stop it when its client was beating when the motion
+        started and has now been silent for the dead-man timeout. A client that never beat (no
+        presence declared), or whose last beat was already older than the timeout when the
+        motion started (a later session of that name without presence, e.g. the next CLI
+        process of a test run), is left to its watchdog and its liveliness token."""
         m = self._motion
         if m is None:
             return
         last = self._beats.get(m.client)
-        if last is None or now - last <= self._deadman_s:
+        if last is None or last < m.start - self._deadman_s or now - last <= self._deadman_s:
             return
         silent_ms = (now - last) * 1e3
         self.events.emit(
