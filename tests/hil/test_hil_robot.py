@@ -242,11 +242,15 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
             )
             react_s = emcy.timestamp - last_hb.timestamp
             bound_s = timeout_s + tick_s  # the consumer's timeout, checked every drive tick
-            # The guest stalls when the host is busy (UML is one process): this drive's own
-            # latency in the same window, its TPDO1 answer to each observer SYNC on the wire,
-            # is the scheduling term when it exceeds the allowance measured at the start.
+            # The reaction takes three wake-ups of the drive process, each late by the guest's
+            # scheduling delay: the receipt of the last master heartbeat (it restarts the
+            # consumer's timer), the tick that finds the timeout passed, and the EMCY's send.
+            # That delay is the allowance measured at the start or, when larger (the guest
+            # stalls when the host is busy: UML is one process), this drive's own latency in
+            # the same window, its TPDO1 answer to each observer SYNC on the wire. (At one
+            # delay, an idle run failed by 3 ms: 1047.0 ms against 1040 + 3.8.)
             late_s = sync_answer_latency(capture, n, last_hb.timestamp, emcy.timestamp)
-            slack_s = max(allowance.s, late_s)
+            slack_s = 3 * max(allowance.s, late_s)
             print(f"node {n}: EMCY 0x8130 {react_s * 1e3:.1f} ms after the last master heartbeat "
                   f"(bound {bound_s * 1e3:.0f} ms + {slack_s * 1e3:.0f} ms: {allowance}; this "
                   f"drive's worst SYNC answer in the window {late_s * 1e3:.1f} ms)")  # fmt: skip
