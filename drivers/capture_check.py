@@ -170,6 +170,8 @@ def check_capture(frames: Iterable[can.Message], expect: Expectations) -> Captur
     rpdo: dict[int, list[float]] = {n: [] for n in expect.node_ids}
     tpdo: dict[int, list[float]] = {n: [] for n in expect.node_ids}
     tpdo2: dict[int, list[float]] = {n: [] for n in expect.node_ids}
+    # the process data of drivers/drive.py: COB-ID base -> (name, length, times per node)
+    pdos = {TPDO1: ("TPDO1", 7, tpdo), TPDO2: ("TPDO2", 8, tpdo2), RPDO1: ("RPDO1", 6, rpdo)}
     unknown: dict[str, int] = {}
     bad_layout: dict[str, int] = {}
     first = last = None
@@ -209,18 +211,11 @@ def check_capture(frames: Iterable[can.Message], expect: Expectations) -> Captur
             kind("emcy")
             if layout("EMCY", len(data) == 8):
                 rep.emcy.append((t, node, struct.unpack_from("<H", data)[0]))
-        elif base == TPDO1 and node in nodes:
-            kind("tpdo1")
-            if layout("TPDO1", len(data) == 7):
-                tpdo[node].append(t)
-        elif base == TPDO2 and node in nodes:
-            kind("tpdo2")
-            if layout("TPDO2", len(data) == 8):
-                tpdo2[node].append(t)
-        elif base == RPDO1 and node in nodes:
-            kind("rpdo1")
-            if layout("RPDO1", len(data) == 6):
-                rpdo[node].append(t)
+        elif base in pdos and node in nodes:
+            label, length, flow = pdos[base]
+            kind(label.lower())
+            if layout(label, len(data) == length):
+                flow[node].append(t)
         elif base == SDO_TX and node in nodes:
             kind("sdo_response")
             layout("SDO", len(data) == 8)

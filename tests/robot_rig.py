@@ -135,7 +135,10 @@ class Rig:
         )
 
     def move_and_wait(
-        self, q_deg_mm: tuple[float, float, float, float], timeout_s: float = 20.0
+        self,
+        q_deg_mm: tuple[float, float, float, float],
+        timeout_s: float = 20.0,
+        client: str = "test",
     ) -> dict[str, Any]:
         q = [
             math.radians(q_deg_mm[0]),
@@ -143,7 +146,7 @@ class Rig:
             math.radians(q_deg_mm[2]),
             q_deg_mm[3],
         ]
-        _, move_id, _ = self.c.move_joints("test", q, 1.0, 30.0)
+        _, move_id, _ = self.c.move_joints(client, q, 1.0, 30.0)
         wait_for(
             lambda: (self.c.state().last_motion or {}).get("move_id") == move_id,
             timeout_s=timeout_s,

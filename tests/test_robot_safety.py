@@ -361,13 +361,7 @@ def test_15_beats_that_ended_before_the_motion_do_not_stop_it(homed: Rig) -> Non
     homed.c.take_control("ws1", "test: ws1 commands")
     _Beats(homed, "ws1").silence()
     time.sleep(homed.config.access.deadman_timeout_ms / 1000 + 0.1)
-    _, move_id, _ = homed.c.move_joints("ws1", _deg(10, 5, 20, 30), 1.0, 60.0)
-    wait_for(
-        lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
-        timeout_s=20.0,
-        what="move end",
-    )
-    assert (homed.c.state().last_motion or {}).get("result") == "done"
+    assert homed.move_and_wait((10, 5, 20, 30), client="ws1")["result"] == "done"
 
 
 def test_15_a_beating_commander_keeps_its_motion_and_others_silence_is_ignored(
@@ -376,13 +370,7 @@ def test_15_a_beating_commander_keeps_its_motion_and_others_silence_is_ignored(
     homed.c.take_control("ws1", "test: ws1 commands")
     with _Beats(homed, "ws1"):
         _Beats(homed, "viewer").silence()  # someone else goes silent: not the commander
-        _, move_id, _ = homed.c.move_joints("ws1", _deg(10, 5, 20, 30), 1.0, 60.0)
-        wait_for(
-            lambda: (homed.c.state().last_motion or {}).get("move_id") == move_id,
-            timeout_s=20.0,
-            what="move end",
-        )
-        assert (homed.c.state().last_motion or {}).get("result") == "done"
+        assert homed.move_and_wait((10, 5, 20, 30), client="ws1")["result"] == "done"
         assert homed.c.mode is RobotMode.ENABLED
 
 
