@@ -169,7 +169,7 @@ def run_demo(config: RobotConfig) -> int:
     )
     with open_session(settings) as session:
         c = RobotClient(session, system=config.system.name, client_id="demo")
-        _presence = c.declare_presence()  # the dead-man: motions and jobs stop if we vanish
+        presence = c.declare_presence()  # the dead-man: motions and jobs stop if we vanish
         try:
             deadline = time.monotonic() + 10.0
             while c.state().mode is RobotMode.STARTING:
@@ -204,5 +204,7 @@ def run_demo(config: RobotConfig) -> int:
         except TrusbotError as exc:
             console.print(f"[red]demo failed: {exc}[/red]")
             return 1
+        finally:
+            presence.undeclare()  # its beats end before the session does
     console.print("[green]demo finished[/green]")
     return 0
