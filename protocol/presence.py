@@ -15,6 +15,7 @@ the question fails (any doubt stops the robot).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -118,6 +119,61 @@ class Presence:
                 log.debug("undeclaring %s", self.key, exc_info=True)
 
 
+class Beats:
+    """Each client's last liveness beat and the dead-man's judgement of its silence (safety
+    15), on the receiver's monotonic clock.
+
+    A receiver that stalls (its process starved of CPU, its interpreter held by one long call)
+    hears no beats while it stalls, and the beats that came meanwhile may still wait in its
+    queue when it looks again: the silence it would measure is its own. So silence is counted
+    only over the time the receiver was listening: the caller ticks the judge every
+    ``tick_s``; a tick later than ``tick_s + stall_s`` after the previous one marks a stall,
+    and the silence of every client then counts from the end of the stall. A frozen client is
+    still stopped within ``timeout_s`` of the receiver's listening again; a stall shorter than
+    ``stall_s`` is not detected and delays at most by its length.
+
+    ``beat`` runs on zenoh's thread (one dict store); ``tick`` and ``silent_for`` on the
+    caller's."""
+
+    def __init__(self, timeout_s: float, tick_s: float, stall_s: float = BEAT_PERIOD_S) -> None:
+        self.timeout_s = timeout_s
+        self.tick_s = tick_s
+        self.stall_s = stall_s
+        self.stalls = 0
+        self._last: dict[str, float] = {}
+        self._tick: float | None = None
+        self._listening_since = -math.inf
+
+    def beat(self, client: str, at: float | None = None) -> None:
+        self._last[client] = time.monotonic() if at is None else at
+
+    def last(self, client: str) -> float | None:
+        return self._last.get(client)
+
+    def forget(self, client: str, gone_at: float) -> None:
+        """``client``'s session went at ``gone_at``: forget its beats unless a later session of
+        that name beat since."""
+        if self._last.get(client, gone_at) <= gone_at:
+            self._last.pop(client, None)
+
+    def tick(self, now: float) -> None:
+        if self._tick is not None and now - self._tick > self.tick_s + self.stall_s:
+            self._listening_since = now
+            self.stalls += 1
+        self._tick = now
+
+    def silent_for(self, client: str, since: float, now: float) -> float | None:
+        """How long ``client`` has been silent (s), if that is over the timeout and it was
+        beating at ``since`` (when what it commands started); None otherwise. A client that
+        never beat, or whose last beat was already older than the timeout at ``since`` (a
+        later session of that name without presence), is left to its liveliness token."""
+        last = self._last.get(client)
+        if last is None or last < since - self.timeout_s:
+            return None
+        heard = max(last, self._listening_since)
+        return now - last if now - heard > self.timeout_s else None
+
+
 def watch_beats(
     session: zenoh.Session, prefix: str, on_beat: Callable[[str], object]
 ) -> zenoh.Subscriber:
@@ -134,6 +190,7 @@ def watch_beats(
 
 __all__ = [
     "BEAT_PERIOD_S",
+    "Beats",
     "GoneFn",
     "Presence",
     "report_if_gone",

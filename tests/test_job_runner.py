@@ -8,14 +8,32 @@ import threading
 import time
 from typing import Any
 
+import pytest
+
 from daemon.guidance.jobs import JobContext, JobRunner
 from protocol.messages import JobState
+from protocol.presence import Beats
+
+TIMEOUT_S = 0.2
+TICK_S = 0.025
 
 
 def _runner() -> tuple[JobRunner, list[str], threading.Event]:
     stops: list[str] = []
     release = threading.Event()
-    return JobRunner(publish=lambda _j: None, stop_robot=stops.append), stops, release
+    beats = Beats(TIMEOUT_S, tick_s=TICK_S)
+    return JobRunner(publish=lambda _j: None, stop_robot=stops.append, beats=beats), stops, release
+
+
+def _tick_until(jobs: JobRunner, t0: float, t1: float) -> Any:
+    """The watcher's ticks every TICK_S from t0 to t1 (synthetic times): the first job it
+    cancelled, or None."""
+    n = round((t1 - t0) / TICK_S)
+    for i in range(n + 1):
+        cancelled = jobs.check_beats(now=t0 + i * TICK_S)
+        if cancelled is not None:
+            return cancelled
+    return None
 
 
 def _until_cancelled_or(release: threading.Event) -> Any:
@@ -54,17 +72,34 @@ def test_a_silent_starter_has_its_job_cancelled_and_the_robot_stopped() -> None:
     t0 = time.monotonic()
     jobs.starter_beat("ws1")
     jobs.starter_beat("viewer")
-    assert jobs.check_beats(0.2, now=t0 + 0.1) is None  # within the timeout
-    assert jobs.check_beats(0.2, now=t0 + 0.5) is job  # silent for longer
+    assert _tick_until(jobs, t0, t0 + TIMEOUT_S - TICK_S) is None  # within the timeout
+    assert _tick_until(jobs, t0 + TIMEOUT_S, t0 + 0.5) is job  # silent for longer
     jobs.join()
     assert job.state is JobState.CANCELLED and stops == [f"cancel of job {job.id}"]
+
+
+def test_the_watchers_own_stall_is_not_the_starters_silence() -> None:
+    """The guidance service itself stalled 0.5 s (its beats wait in its queue): the starter
+    gets the whole timeout after the watcher ticks again, then its silence stops the job."""
+    jobs, stops, release = _runner()
+    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
+    t0 = time.monotonic()
+    jobs.starter_beat("ws1")
+    assert jobs.check_beats(now=t0) is None
+    resumed = t0 + 0.5  # no tick for 0.5 s: a stall
+    assert _tick_until(jobs, resumed, resumed + TIMEOUT_S - TICK_S) is None
+    assert job.state is JobState.RUNNING and stops == []
+    assert _tick_until(jobs, resumed + TIMEOUT_S, resumed + 0.5) is job  # still silent after it
+    jobs.join()
+    assert job.state is JobState.CANCELLED
 
 
 def test_a_starter_that_never_beat_is_left_to_its_token() -> None:
     jobs, stops, release = _runner()
     job = jobs.start("scan", _until_cancelled_or(release), "ws1")
     jobs.starter_beat("viewer")  # another client's beats, long ago
-    assert jobs.check_beats(0.2, now=time.monotonic() + 10.0) is None
+    t = time.monotonic() + 10.0
+    assert _tick_until(jobs, t, t + 0.5) is None
     assert job.state is JobState.RUNNING and stops == []
     release.set()
     jobs.join()
@@ -77,10 +112,41 @@ def test_a_starter_whose_beats_had_stopped_before_the_job_is_left_to_its_token()
     presence started."""
     jobs, stops, release = _runner()
     jobs.starter_beat("ws1")
-    time.sleep(0.3)  # its beats ended longer than the timeout before the job
+    time.sleep(TIMEOUT_S + 0.1)  # its beats ended longer than the timeout before the job
     job = jobs.start("scan", _until_cancelled_or(release), "ws1")
-    assert jobs.check_beats(0.2) is None
+    t = time.monotonic()
+    assert _tick_until(jobs, t, t + 0.5) is None
     assert job.state is JobState.RUNNING and stops == []
     release.set()
     jobs.join()
     assert job.state is JobState.DONE
+
+
+def test_beats_count_silence_only_while_the_receiver_listens() -> None:
+    """``Beats`` on its own: a client's silence is measured from its last beat, or from the
+    end of the receiver's last stall if that is later; a stall shorter than ``stall_s`` is
+    not one."""
+    b = Beats(0.2, tick_s=0.01, stall_s=0.05)
+    b.beat("ws1", at=100.0)
+    for i in range(19):
+        b.tick(100.0 + 0.01 * i)
+    assert b.silent_for("ws1", since=100.0, now=100.19) is None
+    b.tick(100.21)
+    assert b.silent_for("ws1", since=100.0, now=100.21) == pytest.approx(0.21)
+    b.tick(100.25)  # 40 ms after the last tick: within tick + stall, not a stall
+    assert b.stalls == 0
+    b.tick(100.9)  # 650 ms: a stall; silence counts from here
+    assert b.stalls == 1
+    assert b.silent_for("ws1", since=100.0, now=100.9) is None
+    for i in range(1, 22):
+        b.tick(100.9 + 0.01 * i)
+    assert b.stalls == 1
+    assert b.silent_for("ws1", since=100.0, now=101.05) is None
+    assert b.silent_for("ws1", since=100.0, now=101.11) == pytest.approx(1.11)
+    assert b.silent_for("viewer", since=100.0, now=101.11) is None  # never beat
+    assert b.silent_for("ws1", since=100.5, now=101.11) is None  # silent before `since`
+    b.forget("ws1", gone_at=100.0)
+    assert b.last("ws1") is None
+    b.beat("ws1", at=102.0)
+    b.forget("ws1", gone_at=101.5)  # a later session of the name beat since: kept
+    assert b.last("ws1") == 102.0

@@ -521,11 +521,11 @@ def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
         assert alive == [KEYS.alive("robot")]
         # the dead-man's beats pass the ACL on the client's own alive/<name> only
         presence = op.declare_presence()
-        wait_for(lambda: "ws1" in ctrl._beats, what="ws1's beats through the ACL")
+        wait_for(lambda: ctrl.beats.last("ws1") is not None, what="ws1's beats through the ACL")
         viewer.put(KEYS.alive("ws2"), b"")  # the observer beating in another's name
         ws1.put(KEYS.alive("ws2"), b"")  # and an operator
         time.sleep(0.3)
-        assert "ws2" not in ctrl._beats
+        assert ctrl.beats.last("ws2") is None
         presence.undeclare()
         assert op.stop().state.mode is RobotMode.STOPPED
     finally:

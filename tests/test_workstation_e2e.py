@@ -76,6 +76,9 @@ class Up:
         data["drive"]["heartbeat_ms"] = 500
         data["drive"]["master_timeout_ms"] = 2000
         data["drive"]["following_error_timeout_ms"] = 1000  # a starved loop is not a fault here
+        # and a starved workstation's beat thread is not a frozen commander (CI saw a job
+        # cancelled by the 200 ms default while chromium rendered)
+        data["access"]["deadman_timeout_ms"] = 1000
         for j in data["joints"]:
             j["following_error_window"] = 3 * j["following_error_window"]
         cfg = tmp / "robot.toml"
@@ -199,6 +202,11 @@ def test_workstation_in_a_browser(tmp_path: Path) -> None:
             _operator_flow(ctx, up, truth, img)
             _observer_flow(ctx, up, truth)
             _disconnect_flow(ctx, up, truth)
+        except AssertionError as exc:  # with what the services said about it
+            said = [ln for ln in up.lines
+                    if re.search(r"WARNING|ERROR|dead-man|silent|vanished|cancel", ln)]
+            raise AssertionError(f"{exc}\n--- trusbot up said:\n" + "".join(said[-30:])
+                                 ) from exc
         finally:
             ctx.close()
             truth.close()

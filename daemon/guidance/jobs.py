@@ -15,6 +15,7 @@ from typing import Any
 
 from protocol.errors import BusyError, InternalError, NotFoundError, TrusbotError
 from protocol.messages import ErrorReply, JobProgress, JobState, JobStatus
+from protocol.presence import Beats
 
 log = logging.getLogger(__name__)
 
@@ -83,13 +84,14 @@ JobFn = Callable[[JobContext], dict[str, Any]]
 class JobRunner:
     """Runs one job at a time on its own thread. ``authorize(client, kind)`` (if given) runs
     before a job starts and raises when ``client`` may not start it (e.g. it does not command
-    the robot)."""
+    the robot). ``beats`` (if given) judges the starters' liveness beats (``check_beats``)."""
 
     def __init__(
         self,
         publish: Callable[[Job], None],
         stop_robot: Callable[[str], None],
         authorize: Callable[[str, str], None] | None = None,
+        beats: Beats | None = None,
     ) -> None:
         self._publish = publish
         self._stop_robot = stop_robot
@@ -97,7 +99,7 @@ class JobRunner:
         self._lock = threading.Lock()
         self._jobs: dict[str, Job] = {}
         self._order: list[str] = []
-        self._beats: dict[str, float] = {}  # client -> monotonic time of its last beat
+        self.beats = beats  # the starters' beats; None: no dead-man on beats
 
     def running(self) -> Job | None:
         with self._lock:
@@ -105,23 +107,28 @@ class JobRunner:
 
     def starter_beat(self, client: str) -> None:
         """A liveness beat of ``client`` arrived (zenoh's thread: one dict store)."""
-        self._beats[client] = time.monotonic()
+        if self.beats is not None:
+            self.beats.beat(client)
 
-    def check_beats(self, timeout_s: float, now: float | None = None) -> Job | None:
-        """The dead-man for jobs (safety 15): the running job's starter was beating when the
-        job started and has now been silent for ``timeout_s``: cancel it (the robot stops
-        first). A starter that never beat, or had stopped beating before the job started (a
-        later session of that name without presence), is left to its liveliness token."""
+    def check_beats(self, now: float | None = None) -> Job | None:
+        """The dead-man for jobs (safety 15), one tick of it: the running job's starter was
+        beating when the job started and has now been silent for the timeout
+        (``Beats.silent_for``): cancel it (the robot stops first). A starter that never beat,
+        or had stopped beating before the job started (a later session of that name without
+        presence), is left to its liveliness token."""
+        now = time.monotonic() if now is None else now
+        if self.beats is None:
+            return None
+        self.beats.tick(now)
         job = self.running()
         if job is None:
             return None
-        now = time.monotonic() if now is None else now
-        last = self._beats.get(job.client)
-        if last is None or last < job.started - timeout_s or now - last <= timeout_s:
+        silent = self.beats.silent_for(job.client, job.started, now)
+        if silent is None:
             return None
         log.warning(
             "job %s: its starter %s silent for %.0f ms (dead-man timeout %.0f ms); cancelling",
-            job.id, job.client, (now - last) * 1e3, timeout_s * 1e3,
+            job.id, job.client, silent * 1e3, self.beats.timeout_s * 1e3,
         )  # fmt: skip
         return self.starter_gone(job.client, now)
 

@@ -65,7 +65,7 @@ from protocol.messages import (
     VolumeReply,
     VolumeRequest,
 )
-from protocol.presence import BEAT_PERIOD_S, Presence, watch_beats, watch_presence
+from protocol.presence import BEAT_PERIOD_S, Beats, Presence, watch_beats, watch_presence
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,10 @@ class GuidanceService:
         self._stack.callback(self.frames.close)
         self.store = CalibrationStore(g.storage_dir)
         self.kinematics = kinematics_from_config(self.config)
-        self.jobs = JobRunner(self._publish_job, self._stop_robot, self._authorize_job)
+        self.jobs = JobRunner(
+            self._publish_job, self._stop_robot, self._authorize_job,
+            beats=Beats(self.config.access.deadman_timeout_ms / 1000.0, tick_s=BEAT_PERIOD_S / 2),
+        )  # fmt: skip
         self._stack.callback(self.jobs.join)
         self.limits = request_limits(self.config)
         server = CommandServer(session, self._commands(), on_error=self._rejected,
@@ -156,10 +159,9 @@ class GuidanceService:
         )
 
     def _watch_beats(self) -> None:
-        timeout_s = self.config.access.deadman_timeout_ms / 1000.0
         while not self._beat_watch_stop.wait(BEAT_PERIOD_S / 2):
             try:
-                self.jobs.check_beats(timeout_s)
+                self.jobs.check_beats()
             except Exception:  # the watcher must outlive any one failure
                 log.exception("job dead-man check failed")
 

@@ -71,6 +71,7 @@ from protocol.messages import (
     RobotMode,
     RobotState,
 )
+from protocol.presence import Beats
 
 log = logging.getLogger(__name__)
 
@@ -145,10 +146,10 @@ class RobotController:
         self._reply_cache: tuple[tuple[int, int], bytes] | None = None
         self.stats = LoopStats()
         self._period = 1.0 / config.loop.rate_hz
-        # the motion dead-man (safety 15): monotonic time of each client's last liveness beat
-        # (written from zenoh's thread without the lock: one dict store)
-        self._beats: dict[str, float] = {}
+        # the motion dead-man (safety 15): each client's last liveness beat (written from
+        # zenoh's thread without the lock: one dict store), judged on the loop's ticks
         self._deadman_s = config.access.deadman_timeout_ms / 1000.0
+        self.beats = Beats(self._deadman_s, tick_s=self._period)
         self._hb_period = config.drive.master_heartbeat_ms / 1000.0
         self._last_step: tuple[np.ndarray, float] | None = None
         self.on_state: Callable[[RobotState], None] | None = None
@@ -322,6 +323,7 @@ class RobotController:
                 self._stop_evt.wait(delay)
 
     def _cycle(self, now: float) -> None:
+        self.beats.tick(now)
         with self._lock:
             mode = self._mode
             if mode is not RobotMode.STARTING:
@@ -590,21 +592,20 @@ class RobotController:
     def client_beat(self, client: str) -> None:
         """A liveness beat of ``client`` arrived (``protocol.presence.Presence``). From its
         first beat on, its motions run only while its beats keep coming (safety 15)."""
-        self._beats[client] = time.monotonic()
+        self.beats.beat(client)
 
     def _deadman(self, now: float) -> None:
         """Lock held, a motion running: stop it when its client was beating when the motion
-        started and has now been silent for the dead-man timeout. A client that never beat (no
-        presence declared), or whose last beat was already older than the timeout when the
-        motion started (a later session of that name without presence, e.g. the next CLI
-        process of a test run), is left to its watchdog and its liveliness token."""
+        started and has now been silent for the dead-man timeout (``Beats.silent_for``: a
+        client that never beat, or had stopped before the motion started, is left to its
+        watchdog and its liveliness token; a stalled loop does not count its own stall)."""
         m = self._motion
         if m is None:
             return
-        last = self._beats.get(m.client)
-        if last is None or last < m.start - self._deadman_s or now - last <= self._deadman_s:
+        silent = self.beats.silent_for(m.client, m.start, now)
+        if silent is None:
             return
-        silent_ms = (now - last) * 1e3
+        silent_ms = silent * 1e3
         self.events.emit(
             "rejection",
             f"commander {m.client} silent for {silent_ms:.0f} ms (dead-man timeout "
@@ -626,8 +627,7 @@ class RobotController:
         disappearance neither stops that motion nor releases that command."""
         now = time.monotonic()
         gone = now if gone_at is None else min(gone_at, now)
-        if self._beats.get(client, now) <= gone:  # a later session of the name beats on
-            self._beats.pop(client, None)
+        self.beats.forget(client, gone)  # unless a later session of the name beats on
         with self._lock:
             m = self._motion
             released = self._commander == client and self._commander_seen <= gone
