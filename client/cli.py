@@ -16,11 +16,11 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from client.detect_cli import detect_command
 from client.handeye_cli import calib_handeye_command, handeye_app
+from client.printing import console, error, plain, warning
 from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, TrusbotError
@@ -56,8 +56,6 @@ def _mount_security() -> None:
 
 
 _mount_security()
-console = Console()
-err_console = Console(stderr=True)
 
 ConnectOpt = Annotated[
     list[str] | None,
@@ -99,12 +97,12 @@ InsecureOpt = Annotated[bool, typer.Option(
 
 def _load(config: Path | None, sim: bool, insecure: bool = False) -> RobotConfig:
     if config is None and not sim:
-        err_console.print("error: give --config FILE, or --sim for the embedded simulation")
+        error("give --config FILE, or --sim for the embedded simulation")
         raise typer.Exit(2)
     try:
         cfg = load_config(config) if config is not None else default_sim_config()
     except ConfigError as exc:
-        err_console.print(f"error: {exc}")
+        error(f"{exc}")
         raise typer.Exit(2) from None
     if insecure:
         data = cfg.model_dump(mode="python")
@@ -194,7 +192,7 @@ def _run_guarded(fn: Any) -> int:
     try:
         return int(fn())
     except (InsecureConfigError, EndpointTakenError, ChildStartError) as exc:
-        err_console.print(f"error: {exc}")
+        error(f"{exc}")
         return 2
 
 
@@ -263,12 +261,12 @@ def _detect_on_png(data: bytes, what: str) -> bytes:
 
     wanted = {w.strip() for w in what.split(",") if w.strip()}
     if not wanted or not wanted <= {"line", "blobs"}:
-        err_console.print(f"error: --detect {what!r}: choose among line, blobs "
-                          "(fiducials: trusbot detect FILE --phantom PLUS.xml)")
+        error(f"--detect {what!r}: choose among line, blobs "
+              "(fiducials: trusbot detect FILE --phantom PLUS.xml)")
         raise typer.Exit(2)
     decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
     if decoded is None:
-        err_console.print("error: the guidance service's frame is not a readable PNG")
+        error("the guidance service's frame is not a readable PNG")
         raise typer.Exit(2)
     img = np.asarray(decoded, dtype=np.uint8)
     line = find_line(img) if "line" in wanted else None
@@ -297,7 +295,7 @@ def _client(connect: list[str] | None, system: str, timeout_s: float = 5.0):  # 
 
 
 def _fail(exc: TrusbotError) -> None:
-    err_console.print(f"[red]error[/red] {exc.code.value}: {exc.message}")
+    error(f"{exc.code.value}: {exc.message}")
     raise typer.Exit(1)
 
 
@@ -370,9 +368,8 @@ def _follow(c: RobotClient, move_id: int) -> None:
         console.print()
     result = (st.last_motion or {}).get("result", "done")
     if result != "done":
-        err_console.print(
-            f"[red]{st.motion.kind if st.motion else 'motion'} {move_id} ended: {result}[/red]"
-        )
+        error(f"{st.motion.kind if st.motion else 'motion'} {move_id} ended: {result}",
+              label="stopped")
         raise typer.Exit(1)
     console.print(
         "reached: " + "  ".join(f"{j.name} {_fmt(j.position, j.unit).strip()}" for j in st.joints)
@@ -577,34 +574,34 @@ def robot_check_capture(
             rate_tolerance=tolerance,
         )
     except ValueError as exc:
-        err_console.print(f"error: {exc} (no CAN joint in the config?)")
+        error(f"{exc} (no CAN joint in the config?)")
         raise typer.Exit(2) from None
     if (capture is None) == (live is None):
-        err_console.print("error: give a capture FILE or --live INTERFACE:CHANNEL (one of them)")
+        error("give a capture FILE or --live INTERFACE:CHANNEL (one of them)")
         raise typer.Exit(2)
     if live is not None:
         interface, sep, channel = live.partition(":")
         if not sep or not interface or not channel:
-            err_console.print(f"error: --live {live!r}: expected INTERFACE:CHANNEL")
+            error(f"--live {live!r}: expected INTERFACE:CHANNEL")
             raise typer.Exit(2)
         frames: list[can.Message] = []
         try:
             with can.Bus(interface=interface, channel=channel) as bus:
-                err_console.print(f"listening on {interface}:{channel} for {duration:g} s")
+                plain(f"listening on {interface}:{channel} for {duration:g} s")
                 end = time.monotonic() + duration
                 while (left := end - time.monotonic()) > 0:
                     m = bus.recv(timeout=min(left, 0.2))
                     if m is not None:
                         frames.append(m)
         except (can.CanError, OSError) as exc:
-            err_console.print(f"error: --live {live}: {exc}")
+            error(f"--live {live}: {exc}")
             raise typer.Exit(2) from None
     else:
         assert capture is not None
         try:
             frames = read_capture(capture)
         except (OSError, ValueError) as exc:
-            err_console.print(f"error: {exc}")
+            error(f"{exc}")
             raise typer.Exit(2) from None
     report = check_capture(frames, expect)
     if as_json:
@@ -672,7 +669,7 @@ def record(
     with open_session(settings) as session:
         n = record_frames(session, system, out, frames)
     if n == 0:
-        err_console.print("error: no frames received (is the guidance service running?)")
+        error("no frames received (is the guidance service running?)")
         raise typer.Exit(1)
     console.print(f"recorded {n} frames -> {out}")
 
@@ -724,12 +721,10 @@ def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
 def _print_job_end(st: Any) -> None:
     p = st.progress
     if st.error is not None:
-        err_console.print(
-            f"[red]{p.job_id} {p.state.value}[/red] {st.error.code.value}: {st.error.message}"
-        )
+        error(f"{st.error.code.value}: {st.error.message}", label=f"{p.job_id} {p.state.value}")
         raise typer.Exit(1)
     if p.state.value != "done":
-        err_console.print(f"[red]{p.job_id} {p.state.value}[/red]")
+        error("(no reason given)", label=f"{p.job_id} {p.state.value}")
         raise typer.Exit(1)
 
 
@@ -834,12 +829,12 @@ def print_stored(kind: str, res: dict[str, Any]) -> None:
         console.print(f"{kind} calibration {res['calibration_id']} stored and active"
                       + (f" (all {n} quality gates passed)" if n else ""))
         return
-    err_console.print(f"[yellow]{kind} calibration {res['calibration_id']} stored OUT OF "
-                      "BOUNDS, NOT active[/yellow] (--accept-out-of-bounds):")
+    warning(f"{kind} calibration {res['calibration_id']} stored OUT OF BOUNDS, NOT active "
+            "(--accept-out-of-bounds):")
     for line in gates.get("failures", []):
-        err_console.print(f"  - {line}", markup=False, highlight=False)
-    err_console.print(f"  `trusbot calibration use {kind} {res['calibration_id']} "
-                      "--accept-out-of-bounds` activates it; targeting refuses it even then")
+        plain(f"  - {line}")
+    plain(f"  `trusbot calibration use {kind} {res['calibration_id']} "
+          "--accept-out-of-bounds` activates it; targeting refuses it even then")
 
 
 @calibrate_app.command("probe")
@@ -885,7 +880,7 @@ def calibrate_probe_cmd(
         )
     except ValidationError as exc:
         for e in exc.errors(include_url=False):
-            err_console.print(f"error: {'.'.join(map(str, e['loc']))}: {e['msg']}")
+            error(f"{'.'.join(map(str, e['loc']))}: {e['msg']}")
         raise typer.Exit(2) from None
     place_sim_scene(connect, system, sim_scene)
     try:
@@ -974,7 +969,7 @@ def fetch_scan(
     try:
         path = write_volume(out, volume_from_reply(reply))
     except FileExistsError:
-        err_console.print(f"[red]error[/red] {out} exists: scans are never overwritten")
+        error(f"{out} exists: scans are never overwritten")
         raise typer.Exit(1) from None
     console.print(f"{name}: {reply.shape} voxels of {reply.spacing_mm[0]:g} mm -> {path}")
 
@@ -1054,7 +1049,7 @@ def target(
     from protocol.messages import TargetRequest
 
     if point is not None and len(point) != 3:
-        err_console.print("error: give X Y Z (3 numbers, mm)")
+        error("give X Y Z (3 numbers, mm)")
         raise typer.Exit(2)
     req = TargetRequest(client=CLI_ID, target_R_mm=point, volume=volume,
                         voxel=list(voxel) if voxel else None, needle_length_mm=needle_length,
@@ -1080,7 +1075,7 @@ def run_plan_cmd(
     try:
         steps = load_plan(plan)
     except PlanError as exc:
-        err_console.print(f"error: {exc}")
+        error(f"{exc}")
         raise typer.Exit(2) from None
     settings = _settings(connect)
     with open_session(settings) as session:
@@ -1089,7 +1084,7 @@ def run_plan_cmd(
                                on_progress=lambda i, do, msg: console.print(
                                    f"step {i} {do}: {msg}"))
         except (PlanError, PlanStepError, TrusbotError) as exc:
-            err_console.print(f"[red]plan stopped, robot stopped[/red]: {exc}")
+            error(str(exc), label="plan stopped, robot stopped")
             raise typer.Exit(1) from None
     console.print(f"plan finished: {len(results)} steps")
 
@@ -1109,13 +1104,13 @@ def validate(
     from protocol.messages import ValidateRequest
 
     if not sim:
-        err_console.print("error: validation needs the simulated world's ground truth: --sim")
+        error("validation needs the simulated world's ground truth: --sim")
         raise typer.Exit(2)
     try:
         req = ValidateRequest(client=CLI_ID, report=name,
                               experiments=experiment or ["string_grid", "reversed", "direct"])  # type: ignore[arg-type]
     except ValueError as exc:
-        err_console.print(f"error: {exc}")
+        error(f"{exc}")
         raise typer.Exit(2) from None
     res = _run_job(connect, system, "validate", req, False)
     if res:
@@ -1267,17 +1262,17 @@ def calib_probe_offline(
     from daemon.guidance.store import atomic_write_json
 
     if out.exists():
-        err_console.print(f"error: {out} exists; calibrations are never overwritten")
+        error(f"{out} exists; calibrations are never overwritten")
         raise typer.Exit(2)
     try:
         doc = ProbeObservations.model_validate_json(obs.read_bytes())
     except OSError as exc:
-        err_console.print(f"error: cannot read {obs}: {exc.strerror}")
+        error(f"cannot read {obs}: {exc.strerror}")
         raise typer.Exit(2) from None
     except ValidationError as exc:
         for e in exc.errors(include_url=False)[:10]:
             loc = ".".join(str(x) for x in e["loc"])
-            err_console.print(f"error: {obs}: {loc}: {e['msg']}")
+            error(f"{obs}: {loc}: {e['msg']}")
         raise typer.Exit(2) from None
     try:
         cal = solve_observations(doc, obs.parent)
@@ -1287,10 +1282,10 @@ def calib_probe_offline(
     print_probe_calibration(cal)
     gates = cal["gates"]
     for line in gates["failures"]:
-        err_console.print(f"  - {line}", markup=False, highlight=False)
+        plain(f"  - {line}")
     if not gates["passed"] and not accept_out_of_bounds:
-        err_console.print(f"[red]error[/red] out_of_limits: {len(gates['failures'])} quality "
-                          f"gates failed; {out} not written (--accept-out-of-bounds writes it)")
+        error(f"out_of_limits: {len(gates['failures'])} quality "
+              f"gates failed; {out} not written (--accept-out-of-bounds writes it)")
         raise typer.Exit(1)
     atomic_write_json(out, cal)
     console.print(f"wrote {out}" + ("" if gates["passed"] else " (OUT OF BOUNDS)"))
@@ -1318,7 +1313,7 @@ def audit_tail(
                       markup=False, highlight=False)
 
     if not path.exists():
-        err_console.print(f"error: no audit log at {path}")
+        error(f"no audit log at {path}")
         raise typer.Exit(2)
     with path.open() as f:
         tail = f.readlines()[-lines:]
@@ -1344,7 +1339,7 @@ def sim_scene_cmd(
     from protocol.messages import JobsReply, SimSceneRequest
 
     if scene is SimScene.keep:
-        err_console.print("error: give plane, grid, gelatin or stylet")
+        error("give plane, grid, gelatin or stylet")
         raise typer.Exit(2)
     try:
         _guidance_call(connect, system, "sim_scene",

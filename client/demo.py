@@ -16,8 +16,7 @@ import math
 import time
 from typing import Any
 
-from rich.console import Console
-
+from client.printing import console
 from daemon.config import RobotConfig
 from protocol.client import RobotClient, call
 from protocol.errors import InterlockError, InternalError, TrusbotError
@@ -39,7 +38,6 @@ from protocol.zenoh_config import ZenohSettings, open_session
 
 DEMO_ID = "demo"
 """The demo's name in command keys, audit and dead-man."""
-console = Console()
 
 DEMO_POSES_DEG_MM: tuple[tuple[float, float, float, float], ...] = (
     (10.0, 5.0, 30.0, 20.0),

@@ -26,19 +26,17 @@ import cv2
 import numpy as np
 import typer
 from numpy.typing import NDArray
-from rich.console import Console
 
 from calib.blobs import find_blobs
 from calib.echo_filters import DEFAULT_SPACING_MM_PER_PX
 from calib.fiducials import FiducialDetection, MultiNPhantom, find_fiducials
 from calib.lines import LineDetectorSettings, find_line
 from client.annotate import annotate, fiducial_verdict, line_verdict
+from client.printing import console, error
 from drivers.atomic import fsync_dir
 from drivers.plus_config import PlusConfigError, read_phantom_definition, read_segmentation_settings
 from drivers.sequence_io import SequenceFormatError, read_sequence, reorient
 
-console = Console(soft_wrap=True)
-err_console = Console(stderr=True, soft_wrap=True)
 DETECTORS = ("line", "blobs", "fiducials")
 
 
@@ -93,7 +91,7 @@ def detect_command(
     wanted = [w.strip() for w in what.split(",") if w.strip()]
     bad = [w for w in wanted if w not in DETECTORS]
     if bad or not wanted:
-        err_console.print(f"error: --what: {bad or what!r} not among {', '.join(DETECTORS)}")
+        error(f"--what: {bad or what!r} not among {', '.join(DETECTORS)}")
         raise typer.Exit(2)
     box = _roi(roi)
     ph: MultiNPhantom | None = None
@@ -105,16 +103,16 @@ def detect_command(
                 s = read_segmentation_settings(phantom).approximate_spacing_mm_per_px
         frames = _frames(file)
     except (PlusConfigError, SequenceFormatError, OSError) as exc:
-        err_console.print(f"error: {exc}")
+        error(f"{exc}")
         raise typer.Exit(2) from None
     if "fiducials" in wanted and ph is None:
-        err_console.print("error: --what fiducials needs --phantom PLUS.xml (the wire geometry)")
+        error("--what fiducials needs --phantom PLUS.xml (the wire geometry)")
         raise typer.Exit(2)
     s = DEFAULT_SPACING_MM_PER_PX if s is None else s
     settings = LineDetectorSettings.from_mm(s) if spacing is not None or phantom else None
     indices = range(len(frames)) if all_frames else [frame]
     if not all_frames and not 0 <= frame < len(frames):
-        err_console.print(f"error: --frame {frame}: {file} has {len(frames)} frames")
+        error(f"--frame {frame}: {file} has {len(frames)} frames")
         raise typer.Exit(2)
     tally: dict[str, Counter[str]] = {w: Counter() for w in wanted}
     found_any = {w: False for w in wanted}
@@ -159,7 +157,7 @@ def detect_command(
         try:
             _write_png(out, annotate(img, line=line, blobs=blobs, fiducials=fid))
         except OSError as exc:
-            err_console.print(f"error: cannot write {out}: {exc}")
+            error(f"cannot write {out}: {exc}")
             raise typer.Exit(2) from None
         console.print(f"wrote {out}")
     if not all(found_any.values()):

@@ -23,8 +23,8 @@ from typing import Annotated, Any
 
 import typer
 from pydantic import BaseModel, ConfigDict, RootModel, ValidationError
-from rich.console import Console
 
+from client.printing import console, error, plain
 from daemon.guidance.store import atomic_write_json
 from daemon.handeye_files import (
     HandEyeCalibration,
@@ -43,8 +43,6 @@ handeye_app = typer.Typer(
     help="Fixed-probe hand-eye calibration: solve offline, predict, reach.",
     no_args_is_help=True,
 )
-console = Console()
-err_console = Console(stderr=True, soft_wrap=True)
 
 _MAX_ERRORS = 20
 
@@ -62,7 +60,7 @@ def _bad_file(path: Path, exc: ValidationError) -> None:
     for e in exc.errors(include_url=False)[:_MAX_ERRORS]:
         loc = ".".join(str(x) for x in e["loc"]) or "(document)"
         msg = " ".join(str(e["msg"]).removeprefix("Value error, ").split())
-        err_console.print(f"{path}: {loc}: {msg}", markup=False, highlight=False)
+        plain(f"{path}: {loc}: {msg}")
     raise typer.Exit(2)
 
 
@@ -70,15 +68,13 @@ def _read(path: Path) -> bytes:
     try:
         return path.read_bytes()
     except OSError as exc:
-        err_console.print(f"{path}: (file): cannot read: {exc.strerror}", markup=False,
-                          highlight=False)
+        plain(f"{path}: (file): cannot read: {exc.strerror}")
         raise typer.Exit(2) from None
 
 
 def _fail(exc: TrusbotError, path: Path | None = None) -> None:
     where = f"{path}: " if path is not None else ""
-    err_console.print(f"error: {where}{exc.code.value}: {exc.message}", markup=False,
-                      highlight=False)
+    error(f"{where}{exc.code.value}: {exc.message}")
     raise typer.Exit(1)
 
 
@@ -91,8 +87,7 @@ def _load_cal(path: Path) -> HandEyeCalibration:
             data = data["result"]
         return load_calibration(data)
     except json.JSONDecodeError as exc:
-        err_console.print(f"{path}: (document): invalid JSON: {exc.msg} at line {exc.lineno}",
-                          markup=False, highlight=False)
+        plain(f"{path}: (document): invalid JSON: {exc.msg} at line {exc.lineno}")
         raise typer.Exit(2) from None
     except ValidationError as exc:
         _bad_file(path, exc)
@@ -104,8 +99,7 @@ def _load_pose(path: Path) -> list[list[float]]:
     try:
         data: Any = json.loads(raw)
     except json.JSONDecodeError as exc:
-        err_console.print(f"{path}: (document): invalid JSON: {exc.msg} at line {exc.lineno}",
-                          markup=False, highlight=False)
+        plain(f"{path}: (document): invalid JSON: {exc.msg} at line {exc.lineno}")
         raise typer.Exit(2) from None
     try:
         if isinstance(data, dict):
@@ -155,8 +149,7 @@ def calib_handeye_command(
 ) -> None:
     """Offline fixed-probe hand-eye calibration from recorded poses and blob centres."""
     if out.exists():
-        err_console.print(f"error: {out} exists; calibrations are never overwritten",
-                          markup=False, highlight=False)
+        error(f"{out} exists; calibrations are never overwritten")
         raise typer.Exit(2)
     try:
         doc = HandEyeObservations.model_validate_json(_read(obs))

@@ -110,3 +110,41 @@ def test_audit_tail_shows_who_did_what(svc: ServiceRig) -> None:
                                    "-n", "50"])
     assert res.exit_code == 0
     assert any("enable by cli-" in line and "command" in line for line in res.output.splitlines())
+
+
+def test_errors_are_never_wrapped_nor_read_as_markup(tmp_path: Path) -> None:
+    """stderr not a terminal (a log, a script): each error is one line, whole, and a config
+    section or a list in it is printed as it is (rich wraps at 80 columns off a terminal and
+    reads ``[guidance.grabber]`` as a style tag)."""
+    import subprocess
+    import sys
+
+    from daemon.config import default_sim_text
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "bad.toml"
+    bad = default_sim_text().replace(
+        "[guidance.grabber]", "[guidance.grabber]\nno_such_setting_with_a_long_name_here = 1", 1
+    )
+    assert bad != default_sim_text()
+    cfg.write_text(bad)
+    proc = subprocess.run(
+        [sys.executable, "-m", "client.cli", "robotd", "--config", str(cfg)],
+        cwd=root, capture_output=True, text=True, timeout=120,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "COLUMNS": "40"},
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert f"error: invalid configuration {cfg}:" in lines, proc.stderr  # > 40 columns, whole
+    assert ("  guidance.grabber.no_such_setting_with_a_long_name_here: Extra inputs are not "
+            "permitted (got 1)") in lines, proc.stderr
+
+
+def test_an_error_keeps_its_brackets() -> None:
+    from client import printing
+
+    with printing.err_console.capture() as cap:
+        printing.error("field 'depth_mm': set it in [guidance.grabber]; T_R_P.3 is [0, 0, 0, 1]")
+    assert cap.get() == (
+        "error: field 'depth_mm': set it in [guidance.grabber]; T_R_P.3 is [0, 0, 0, 1]\n"
+    )
