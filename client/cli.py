@@ -294,6 +294,15 @@ def _client(connect: list[str] | None, system: str, timeout_s: float = 5.0):  # 
             token.undeclare()
 
 
+def _move_id(reply: Any) -> int:
+    """The move id of an accepted home or move (a reply without one is the service's error)."""
+    if reply.move_id is None:
+        from protocol.errors import InternalError
+
+        raise InternalError("the robot service accepted the motion but gave no move id")
+    return int(reply.move_id)
+
+
 def _fail(exc: TrusbotError) -> None:
     error(f"{exc.code.value}: {exc.message}")
     raise typer.Exit(1)
@@ -407,8 +416,7 @@ def robot_home(connect: ConnectOpt = None, system: SystemOpt = "sim") -> None:
     try:
         with _client(connect, system) as c:
             r = c.home()
-            assert r.move_id is not None
-            _follow(c, r.move_id)
+            _follow(c, _move_id(r))
     except TrusbotError as exc:
         _fail(exc)
 
@@ -485,10 +493,10 @@ def robot_move(
         with _client(connect, system) as c:
             q = joint_targets(c.state(), joints, joint)
             r = c.move_joints(q, speed_scale=speed)
-            assert r.move_id is not None
-            console.print(f"move {r.move_id} started, {r.duration_s:.2f} s (Ctrl-C or losing "
+            move_id = _move_id(r)
+            console.print(f"move {move_id} started, {r.duration_s:.2f} s (Ctrl-C or losing "
                           "this terminal stops the robot)")
-            _follow(c, r.move_id)
+            _follow(c, move_id)
     except TrusbotError as exc:
         _fail(exc)
 
@@ -1095,12 +1103,23 @@ def validate(
     name: Annotated[str | None, typer.Option(
         "--name", help="The report's name (default: the job id); its files go to "
                        "<storage_dir>/reports/NAME/ on the guidance computer.")] = None,
+    report: Annotated[Path | None, typer.Option(
+        "--report", help="Also copy the report's files into this new folder (the guidance "
+                         "service's storage must be readable here, as with trusbot up --sim).")
+    ] = None,
     experiment: Annotated[list[str] | None, typer.Option(
         help="string_grid, reversed, direct (repeatable; default all).")] = None,
+    prepare: Annotated[bool, typer.Option(
+        "--prepare/--no-prepare", help="Enable and home the robot, and calibrate the probe and "
+        "the needle guide first where no calibration is active (each step said).")] = True,
     connect: ConnectOpt = None,
     system: SystemOpt = "sim",
 ) -> None:
-    """The paper's three validation experiments on the simulated world: Markdown, JSON, PNG."""
+    """The paper's three validation experiments on the simulated world: Markdown, JSON, PNG.
+
+    From a fresh ``trusbot up --sim`` it runs on its own: it enables and homes the robot and
+    calibrates the probe (plane rig) and the needle guide (stylet) where none is active, then
+    validates those calibrations."""
     from protocol.messages import ValidateRequest
 
     if not sim:
@@ -1112,12 +1131,84 @@ def validate(
     except ValueError as exc:
         error(f"{exc}")
         raise typer.Exit(2) from None
+    if report is not None and report.exists():
+        error(f"--report {report} exists: reports are never overwritten")
+        raise typer.Exit(2)
+    if prepare:
+        _prepare_validation(connect, system)
     res = _run_job(connect, system, "validate", req, False)
     if res:
         console.print(f"report in {res['report_dir']}: {', '.join(res['files'])}")
+        if report is not None:
+            _copy_report(Path(res["report_dir"]), res["files"], report)
         console.print_json(data=res["summary"])
         if not print_verdict(res.get("verdict") or {}):
             raise typer.Exit(1)
+
+
+def _prepare_validation(connect: list[str] | None, system: str) -> None:
+    """What the validation needs, each step said: the robot enabled and homed (a stopped or
+    faulted robot is refused: a person clears it), an active probe calibration (else the plane
+    rig calibrates one) and an active needle-guide calibration made with it (else the stylet
+    calibrates one)."""
+    from protocol.messages import RobotMode
+
+    try:
+        with _client(connect, system) as c:
+            st = c.state()
+            if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
+                error(f"the robot is {st.mode.value}: clear it first (trusbot robot clear-fault)")
+                raise typer.Exit(1)
+            if st.mode is RobotMode.DISABLED:
+                console.print("the robot is disabled: enabling it")
+                c.enable()
+            if not all(j.homed for j in st.joints):
+                console.print("the robot is not homed: homing it")
+                r = c.home()
+                _follow(c, _move_id(r))
+    except TrusbotError as exc:
+        _fail(exc)
+    active = _calibration("list", None, None, connect, system).active
+    probe_id = active.get("probe")
+    if probe_id is None:
+        console.print("no active probe calibration: calibrating the probe first (plane rig)")
+        calibrate_probe_cmd(connect=connect, system=system)
+        probe_id = _calibration("list", None, None, connect, system).active.get("probe")
+    needle_id = active.get("needle")
+    if needle_id is not None:
+        doc = _calibration("show", "needle", needle_id, connect, system).calibration or {}
+        made_with = (doc.get("result") or {}).get("probe_calibration_id")
+        if made_with != probe_id:
+            console.print(f"the active needle calibration {needle_id} was made with probe "
+                          f"calibration {made_with}, not the active {probe_id}: recalibrating")
+            needle_id = None
+    if needle_id is None:
+        console.print("no active needle-guide calibration for it: calibrating the needle "
+                      "guide first (stylet)")
+        calibrate_needle_cmd(connect=connect, system=system)
+
+
+def _copy_report(src: Path, files: list[str], dest: Path) -> None:
+    """The report's files into the new folder ``dest`` (written beside it, then renamed: a
+    failed copy leaves nothing half there)."""
+    import shutil
+    import tempfile
+
+    if not src.is_dir():
+        error(f"--report: the report folder {src} is not readable here (the guidance service "
+              "runs elsewhere); it stays on the guidance computer")
+        raise typer.Exit(1)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}-", dir=dest.parent))
+    try:
+        for f in files:
+            shutil.copy2(src / f, tmp / f)
+        tmp.rename(dest)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        error(f"--report {dest}: {exc.strerror or exc}")
+        raise typer.Exit(1) from None
+    console.print(f"report copied to {dest}")
 
 
 def print_verdict(verdict: dict[str, Any]) -> bool:

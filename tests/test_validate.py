@@ -1,5 +1,5 @@
 """The ``validate`` job (daemon.guidance.validate_job) on the whole simulated stack: the paper's
-three experiments through the same jobs a user runs, with the calibrations made by a plan.
+three experiments through the same jobs a user runs, from a fresh stack through the CLI.
 
 Tolerances (simulated noise: speckle, beam elevation blur ~2.5-3 mm FWHM, 1 mm voxels, encoder
 noise 0; the calibrations are the ones the stack makes, not the truth):
@@ -19,21 +19,18 @@ noise 0; the calibrations are the ones the stack makes, not the truth):
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
-from client.plan import parse_plan, run_plan
-from daemon.guidance.jobs import JobRunner
-from daemon.guidance.scan_job import GuidanceJobs
-from daemon.guidance.validate_job import ValidationSettings, bar_chart, run_validation
-from protocol.client import call
+from client.cli import app
+from daemon.guidance.validate_job import bar_chart
 from protocol.keys import Keys
-from protocol.messages import JobRequest, JobsReply, JobState, JobStatus, RobotMode, ValidateRequest
+from protocol.messages import RobotMode
 from tests.stack_rig import StackRig
 
 K = Keys("sim")
@@ -47,64 +44,39 @@ def test_bar_chart_draws_positive_and_negative_series() -> None:
     assert ok
 
 
-@pytest.fixture
-def rig(channel: str, tmp_path: Path) -> Iterator[StackRig]:
-    with StackRig(channel, tmp_path) as r:
-        r.enable_home()
-        yield r
-
-
-def _start(rig: StackRig, req: ValidateRequest, settings: ValidationSettings | None = None) -> str:
-    """Start the job as the guidance service's ``validate`` command does."""
-    g = rig.guidance
-    assert g.robot is not None and g.frames is not None
-    gj = GuidanceJobs(g.config, g.robot, g.frames, g.kinematics, g.store, g.current_depth)
-    jobs: JobRunner = g.jobs
-    job = jobs.start(
-        "validate", lambda ctx: run_validation(ctx, gj, g.store, rig.probe_world, req, settings),
-        "ws1",  # the rig's robot client, which commands the robot
-    )
-    return job.id
-
-
-def _wait(rig: StackRig, job_id: str, timeout_s: float) -> JobStatus:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        st = call(
-            rig.session, K.guidance_cmd("jobs", "ws1"), JobRequest(job_id=job_id), JobsReply, 5.0
-        ).jobs[0]
-        if st.progress.state is not JobState.RUNNING:
-            return st
-        assert time.monotonic() < deadline, f"{job_id} still at {st.progress.stage}"
-        time.sleep(0.5)
-
-
 @pytest.mark.slow
-@pytest.mark.timeout(420)
-def test_validation_on_the_simulator_writes_a_sane_report(rig: StackRig, tmp_path: Path) -> None:
-    calibrate = parse_plan(
-        {
-            "name": "calibrate",
-            "client": "ws1",  # the rig's robot client, which commands the robot
-            "steps": [
-                {"do": "calibrate_probe", "n_poses": 10},
-                {"do": "scene", "scene": "stylet"},
-                {"do": "calibrate_needle"},
-                {"do": "scene", "scene": "plane"},
-            ],
-        }
-    )
-    cals = run_plan(rig.session, calibrate, "sim", poll_s=0.3)
-    probe_id = cals[0].result["calibration_id"]
-    needle_id = cals[2].result["calibration_id"]
-    report_dir = rig.config.guidance.storage_dir / "reports" / "v1"  # named, never a path
-    t0 = time.monotonic()
-    st = _wait(rig, _start(rig, ValidateRequest(report="v1")), 240.0)
-    took_s = time.monotonic() - t0
-    assert st.progress.state is JobState.DONE, st.error
-    assert took_s < 180.0, f"validation took {took_s:.0f} s"
-    res = st.result
-    assert res is not None and res["report_dir"] == str(report_dir)
+@pytest.mark.timeout(600)
+def test_validation_from_a_fresh_stack_writes_a_sane_report(channel: str, tmp_path: Path) -> None:
+    """``trusbot validate --sim`` as a newcomer types it on a fresh ``trusbot up --sim``: the
+    robot disabled and not homed, no calibration stored. It says what it does first (enable,
+    home, calibrate the probe, calibrate the needle guide), validates those calibrations and
+    copies the report where --report says."""
+    with StackRig(channel, tmp_path / "stack") as rig:
+        assert rig.robot.state().mode is RobotMode.DISABLED
+        assert rig.guidance.store.active_ids() == {}
+        endpoints = rig.config.zenoh.listen + rig.config.guidance.zenoh.listen
+        conn = [x for e in endpoints for x in ("--connect", e)]
+        copy = tmp_path / "copy" / "report"
+        cli = CliRunner().invoke(app, ["validate", "--sim", "--name", "v1", "--report", str(copy),
+                                       *conn])
+        out = " ".join(cli.output.split())
+        assert cli.exit_code == 0, out
+        for said in ("the robot is disabled: enabling it", "the robot is not homed: homing it",
+                     "no active probe calibration: calibrating the probe first",
+                     "no active needle-guide calibration for it: calibrating the needle guide",
+                     "validation: PASS", f"report copied to {copy}"):
+            assert said in out, (said, out)
+        active = rig.guidance.store.active_ids()
+        probe_id, needle_id = active["probe"], active["needle"]
+        report_dir = rig.config.guidance.storage_dir / "reports" / "v1"  # named, never a path
+        files = sorted(p.name for p in report_dir.iterdir())
+        assert sorted(p.name for p in copy.iterdir()) == files
+        res = json.loads((report_dir / "report.json").read_text())
+        _check_report(rig, res, report_dir, probe_id, needle_id)
+
+
+def _check_report(rig: StackRig, res: dict[str, Any], report_dir: Path, probe_id: str,
+                  needle_id: str) -> None:
     for name in (
         "report.md",
         "report.json",
@@ -159,8 +131,8 @@ def test_validation_on_the_simulator_writes_a_sane_report(rig: StackRig, tmp_pat
     drows = np.array(d["table"]["rows"])
     assert drows[:, 3].max() < 3.0, drows
 
-    # the job ends where it started, with the phantom it found
-    assert rig.probe_world.scene_name == "plane"
+    # the job ends where it started, with the phantom it found (the needle calibration's)
+    assert rig.probe_world.scene_name == "stylet"
     st_robot = rig.robot.state()
     assert st_robot.mode is RobotMode.ENABLED
     assert max(abs(j.position) for j in st_robot.joints) < 1e-3

@@ -708,8 +708,10 @@ def _summary(report: dict[str, Any]) -> dict[str, Any]:
                 "max_mm": max(r[3] for r in t["rows"]),
                 "n": len(t["rows"]),
             }
-    for k, e in ex.items():
-        if not e.get("ok"):
+            if k == "direct":  # how many of the phantom's inclusions were found and reached
+                out[k]["n_inclusions"] = e.get("n_inclusions_true")
+    for k, e in ex.items():  # what did not run; the verdict judges what did
+        if "error" in e or (not e.get("ok") and k != "direct"):
             out.setdefault("failed", []).append(f"{k}: {e.get('error', 'incomplete')}")
     return out
 
