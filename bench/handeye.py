@@ -218,7 +218,6 @@ def _online_job(seed: int) -> dict[str, Any]:
             time.sleep(0.05)
         robot.enable()
         r = robot.home()
-        assert r.move_id is not None
         robot.wait_motion(r.move_id, timeout_s=20.0)
         t0 = time.monotonic()
         job = call(session, keys.guidance_cmd("calibrate_handeye", me),

@@ -118,7 +118,6 @@ class Rig:
     def enable_home(self) -> None:
         self.client.enable()
         r = self.client.home()
-        assert r.move_id is not None
         self.client.wait_motion(r.move_id, timeout_s=20)
 
     def close(self) -> None:
@@ -152,7 +151,6 @@ def stop_latency(rig: Rig, n: int) -> dict[str, Any]:
         c.enable()
         if not c.state().homed:
             r = c.home()
-            assert r.move_id is not None
             c.wait_motion(r.move_id)
     return {
         "n": n,
@@ -254,7 +252,6 @@ def loop_jitter(tmp: Path, rate_hz: float) -> dict[str, Any]:
         ctrl.stats.periods.clear()
         for q in ([0.3, 0.2, 1.0, 60.0], [-0.3, -0.2, -1.0, 10.0]):
             r = rig.client.move_joints(q, watchdog_s=10)
-            assert r.move_id is not None
             rig.client.wait_motion(r.move_id, timeout_s=30)
         nominal = 1.0 / rate_hz
         dev = [abs(p - nominal) * 1e3 for p in ctrl.stats.periods]

@@ -295,7 +295,6 @@ def main() -> None:
             out.update(rtt(op, base, args.rtt))
         op.enable()
         r = op.home()
-        assert r.move_id is not None
         op.wait_motion(r.move_id, timeout_s=20.0)
         out["hostile"] = hostile(secure, s_sec, op, args.hostile)
         out["deadman_stop_ms"] = {

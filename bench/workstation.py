@@ -259,7 +259,6 @@ def prepare(robot: RobotClient, i: int) -> None:
         robot.enable()
     if not robot.state().homed:
         r = robot.home()
-        assert r.move_id is not None
         robot.wait_motion(r.move_id, timeout_s=60.0)
     q = robot.state().joints
     goal = [0.0, 0.0, math.radians(60.0 if q[2].position < 0 else -60.0), 0.0]

@@ -127,7 +127,6 @@ def _handeye(session: Any, keys: Keys, c: RobotClient) -> list[float]:
     q[0] += math.radians(10.0)
     console.rule("move: joint q1 by 10°")
     r = c.move_joints(q)
-    assert r.move_id is not None
     end = c.wait_motion(r.move_id, timeout_s=60.0)
     if (end.last_motion or {}).get("result") != "done":
         raise InternalError(f"move ended {end.last_motion}")
@@ -145,7 +144,6 @@ def _trus(session: Any, keys: Keys, c: RobotClient) -> None:
     for pose in DEMO_POSES_DEG_MM:
         console.rule(f"move to ry {pose[0]}°, rx {pose[1]}°, rz {pose[2]}°, d {pose[3]} mm")
         r = c.move_joints(_q(pose))
-        assert r.move_id is not None
         st = c.wait_motion(r.move_id, timeout_s=60.0)
         if (st.last_motion or {}).get("result") != "done":
             raise InternalError(f"move ended {st.last_motion}")
@@ -178,7 +176,6 @@ def run_demo(config: RobotConfig) -> int:
             console.rule("enable and home")
             c.enable()
             r = c.home()
-            assert r.move_id is not None
             c.wait_motion(r.move_id, timeout_s=60.0)
             keys = Keys(config.system.name)
             if config.kinematics.model == "arm6":

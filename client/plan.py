@@ -462,8 +462,8 @@ class _Runner:
             self._guidance("sim_scene", SimSceneRequest(client=c, scene=st.scene), JobsReply)
             return {"scene": st.scene}
         if isinstance(st, InterlockStep):
-            r = self.robot.set_interlock(st.needle_inserted)
-            return {"needle_inserted": r.state.interlocks.needle_inserted}
+            reply = self.robot.set_interlock(st.needle_inserted)
+            return {"needle_inserted": reply.state.interlocks.needle_inserted}
         raise TypeError(f"unknown step {st!r}")  # pragma: no cover - the union is closed
 
     def stop_everything(self, why: str) -> None:

@@ -28,6 +28,7 @@ from protocol.messages import (
     EmptyRequest,
     ErrorReply,
     HomeRequest,
+    MoveAccepted,
     MoveJointsRequest,
     MovePoseRequest,
     Request,
@@ -109,6 +110,15 @@ class RobotClient:
             timeout_s or self.timeout_s,
         )
 
+    def _motion(self, name: str, request: Request) -> MoveAccepted:
+        return call(
+            self.session,
+            self.keys.robot_cmd(name, self.client_id),
+            request,
+            MoveAccepted,
+            self.timeout_s,
+        )
+
     def _empty(self) -> EmptyRequest:
         return EmptyRequest(client=self.client_id)
 
@@ -121,13 +131,13 @@ class RobotClient:
     def disable(self) -> CommandReply:
         return self._cmd("disable", self._empty())
 
-    def home(self, watchdog_s: float = 30.0) -> CommandReply:
-        return self._cmd("home", HomeRequest(client=self.client_id, watchdog_s=watchdog_s,
+    def home(self, watchdog_s: float = 30.0) -> MoveAccepted:
+        return self._motion("home", HomeRequest(client=self.client_id, watchdog_s=watchdog_s,
                                              for_client=self.for_client))
 
     def move_joints(
         self, q: Sequence[float], speed_scale: float = 1.0, watchdog_s: float = 2.0
-    ) -> CommandReply:
+    ) -> MoveAccepted:
         """Start an absolute joint move; q = (ry, rx, rz, d) in rad, rad, rad, mm."""
         req = MoveJointsRequest(
             client=self.client_id,
@@ -136,11 +146,11 @@ class RobotClient:
             watchdog_s=watchdog_s,
             for_client=self.for_client,
         )
-        return self._cmd("move_joints", req)
+        return self._motion("move_joints", req)
 
     def move_pose(
         self, T_R_P: Sequence[Sequence[float]], speed_scale: float = 1.0, watchdog_s: float = 2.0
-    ) -> CommandReply:
+    ) -> MoveAccepted:
         req = MovePoseRequest(
             client=self.client_id,
             T_R_P=[[float(x) for x in row] for row in T_R_P],
@@ -148,7 +158,7 @@ class RobotClient:
             watchdog_s=watchdog_s,
             for_client=self.for_client,
         )
-        return self._cmd("move_pose", req)
+        return self._motion("move_pose", req)
 
     def stop(self) -> CommandReply:
         return self._cmd("stop", self._empty())

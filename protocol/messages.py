@@ -257,6 +257,15 @@ class CommandReply(Message):
     duration_s: float | None = None
 
 
+class MoveAccepted(CommandReply):
+    """Reply to ``home``, ``move_joints`` and ``move_pose``: the motion was accepted and has
+    started; ``move_id`` names it in the state's ``motion`` and ``last_motion``,
+    ``duration_s`` is its planned duration (s)."""
+
+    move_id: int
+    duration_s: FiniteFloat
+
+
 class Event(Message):
     """Published on ``robot/event`` and written to the audit log."""
 

@@ -84,7 +84,6 @@ class Arm6Rig:
     def enable_home(self) -> None:
         self.robot.enable()
         r = self.robot.home()
-        assert r.move_id is not None
         self.robot.wait_motion(r.move_id, timeout_s=20)
 
     def close(self) -> None:

@@ -50,7 +50,6 @@ class ServiceRig:
         """``ws1`` enables and homes the robot (and so commands it)."""
         self.client.enable()
         r = self.client.home()
-        assert r.move_id is not None
         self.client.wait_motion(r.move_id, timeout_s=10.0)
 
 

@@ -99,7 +99,6 @@ class StackRig:
     def enable_home(self) -> None:
         self.robot.enable()
         r = self.robot.home()
-        assert r.move_id is not None
         self.robot.wait_motion(r.move_id, timeout_s=20)
 
     # -- known-good calibrations (the simulator's truth) and jobs, for the guidance tests ----

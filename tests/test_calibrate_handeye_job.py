@@ -190,13 +190,11 @@ def test_move_pose_uses_the_arm_inverse_kinematics(rig: Arm6Rig) -> None:
     q0 = np.array([j.position for j in rig.robot.state().joints])
     target = arm.fk(q0 + np.radians([3.0, -2.0, 4.0, 5.0, -3.0, 10.0]))
     r = rig.robot.move_pose(target.tolist())
-    assert r.move_id is not None
     st = rig.robot.wait_motion(r.move_id, timeout_s=30.0)
     assert (st.last_motion or {}).get("result") == "done"
     assert st.T_R_P is not None
     assert np.allclose(np.asarray(st.T_R_P)[:3, 3], target[:3, 3], atol=1.5)  # 0.05° per joint
     r = rig.robot.move_joints([float(x) for x in q0])
-    assert r.move_id is not None
     rig.robot.wait_motion(r.move_id, timeout_s=30.0)
 
 

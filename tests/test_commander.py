@@ -95,7 +95,6 @@ def test_another_workstation_cannot_command_but_can_stop(ready: ServiceRig) -> N
 def test_takeover_stops_the_other_motion_and_is_logged(ready: ServiceRig) -> None:
     _, ws2 = _second(ready, "ws2")
     r = ready.client.move_joints(GOAL, speed_scale=0.3, watchdog_s=10.0)
-    assert r.move_id is not None
     time.sleep(0.3)
     before = ready.world.true_joints()
     reply = ws2.take_control("ws1 froze; taking over at the bedside")
@@ -124,7 +123,6 @@ def test_takeover_of_an_idle_robot_does_not_stop_it(ready: ServiceRig) -> None:
     st = ws2.take_control("shift change").state
     assert st.mode is RobotMode.ENABLED and st.commander == "ws2"
     r = ws2.move_joints([0.0, 0.0, 0.0, 5.0])
-    assert r.move_id is not None
     assert ws2.wait_motion(r.move_id).last_motion["result"] == "done"  # type: ignore[index]
 
 
@@ -133,7 +131,6 @@ def test_the_guidance_delegate_cannot_take_control(ready: ServiceRig) -> None:
     with pytest.raises(NotPermittedError, match="acts for the commander"):
         guidance.take_control("no")
     r = guidance.move_joints([0.0, 0.0, 0.0, 3.0])  # acts for ws1
-    assert r.move_id is not None
     guidance.wait_motion(r.move_id)
     assert ready.client.state().commander == "ws1"
 
@@ -147,7 +144,6 @@ def test_a_vanished_commander_leaves_no_one_in_charge(ready: ServiceRig) -> None
     wait_for(lambda: ready.client.state().commander is None, timeout_s=3.0,
              what="commander released")
     r = ready.client.move_joints([0.0, 0.0, 0.0, 4.0])  # no takeover needed now
-    assert r.move_id is not None
     ready.client.wait_motion(r.move_id)
     assert ready.client.state().commander == "ws1"
     del s
@@ -161,8 +157,7 @@ def test_one_of_two_sessions_of_a_name_going_keeps_its_motion(ready: ServiceRig)
     old_token = ws4_old.declare_presence()
     token = ws4.declare_presence()
     ws4.take_control("test: ws4 commands")
-    r = ws4.move_joints(GOAL, speed_scale=0.3)
-    assert r.move_id is not None
+    ws4.move_joints(GOAL, speed_scale=0.3)
     old_token.undeclare()
     time.sleep(0.8)  # longer than the dead-man's query and stop
     st = ready.client.state()
@@ -181,8 +176,7 @@ def test_a_late_handled_disappearance_spares_what_came_after(ready: ServiceRig) 
     ctrl = ready.service.controller
     assert ctrl is not None
     gone_at = time.monotonic()
-    r = ready.client.move_joints(GOAL, speed_scale=0.3)
-    assert r.move_id is not None
+    ready.client.move_joints(GOAL, speed_scale=0.3)
     assert ctrl.client_gone("ws1", gone_at) is False
     st = ready.client.state()
     assert st.mode is RobotMode.MOVING and st.commander == "ws1"
@@ -210,7 +204,6 @@ def test_a_job_starter_commands_through_the_delegate(ready: ServiceRig) -> None:
     wait_for(lambda: ready.client.state().commander is None, timeout_s=3.0,
              what="commander released")
     r = job_of_ws3.move_joints([0.0, 0.0, math.radians(5), 2.0])
-    assert r.move_id is not None
     assert ready.client.state().commander == "ws3"
     ws3.wait_motion(r.move_id)
     t1 = time.time()
@@ -218,5 +211,4 @@ def test_a_job_starter_commands_through_the_delegate(ready: ServiceRig) -> None:
         ws2.move_joints(GOAL)  # between the job's moves
     no_motion_since(ready, t1)
     r = job_of_ws3.move_joints([0.0, 0.0, 0.0, 0.0])  # the job goes on
-    assert r.move_id is not None
     ws3.wait_motion(r.move_id)

@@ -85,7 +85,6 @@ def test_16_a_job_needs_the_robot_ready_and_says_so_before_starting(rig: StackRi
 
 def test_16_a_stylet_sweep_beyond_rz_from_here_is_refused(rig: StackRig) -> None:
     r = rig.robot.move_joints([0.0, 0.0, math.radians(60), 0.0])
-    assert r.move_id is not None
     rig.robot.wait_motion(r.move_id)
     try:
         err = _refused(rig, "calibrate_needle", {"sweep_deg": 50})  # 60 + 50 > 95

@@ -70,7 +70,6 @@ def test_frames_follow_the_robot_and_carry_its_measured_pose(rig: StackRig) -> N
     v_before = _true_line_v(rig)
     # ry tilts the image plane against the plane rig (at ry = 0, rx turns about its normal)
     r = rig.robot.move_joints([math.radians(8), 0.0, 0.0, 10.0])
-    assert r.move_id is not None
     st = rig.robot.wait_motion(r.move_id)
     time.sleep(0.3)
     v_after = _true_line_v(rig)

@@ -95,3 +95,22 @@ def test_error_for_maps_codes_to_classes() -> None:
 
 def test_every_robot_command_has_its_request_model() -> None:
     assert set(REQUEST_MODELS) == set(ROBOT_COMMANDS)
+
+
+def test_an_accepted_motion_always_names_its_move() -> None:
+    """home/move replies are ``MoveAccepted``: a reply without a move id or with an infinite
+    duration is a protocol error at the client, never a None to assert on."""
+    from protocol.messages import CommandReply, Interlocks, MoveAccepted, RobotMode, RobotState
+
+    state = RobotState(system="sim", seq=1, mono_time=1.0, wall_time=1.0,
+                       mode=RobotMode.MOVING, homed=True, joints=[], interlocks=Interlocks(),
+                       faults=[], loop_rate_hz=100.0, loop_overruns=0)
+    ok = MoveAccepted(command="home", message="", state=state, move_id=3, duration_s=1.5)
+    assert decode(encode(ok), MoveAccepted).move_id == 3
+    assert encoding_of(ok).endswith("trusbot.v1.MoveAccepted")
+    no_id = encode(CommandReply(command="home", message="", state=state, duration_s=1.5))
+    with pytest.raises(InvalidArgumentError, match="move_id"):
+        decode(no_id, MoveAccepted)
+    inf = encode(ok).replace(b'"duration_s":1.5', b'"duration_s":1e400')
+    with pytest.raises(InvalidArgumentError, match="duration_s"):
+        decode(inf, MoveAccepted)

@@ -38,7 +38,7 @@ def test_client_drives_the_robot(ready: ServiceRig) -> None:
     c = ready.client
     goal = [math.radians(10), math.radians(-5), math.radians(20), 15.0]
     r = c.move_joints(goal)
-    assert r.move_id is not None and r.duration_s is not None and r.duration_s > 0
+    assert r.duration_s > 0
     seen: list[float] = []
     st = c.wait_motion(
         r.move_id, on_progress=lambda s: seen.append(s.motion.fraction if s.motion else 1.0)
@@ -247,7 +247,6 @@ def test_other_clients_leaving_do_not_stop_the_motion(ready: ServiceRig) -> None
         viewer = RobotClient(other, client_id="viewer")
         token = viewer.declare_presence()
         r = ready.client.move_joints([0.1, 0.0, 0.0, 20.0])
-        assert r.move_id is not None
         time.sleep(0.2)
         token.undeclare()
     st = ready.client.wait_motion(r.move_id)

@@ -471,11 +471,9 @@ def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
     try:
         op.enable()
         r = op.home()
-        assert r.move_id is not None
         op.wait_motion(r.move_id, timeout_s=10.0)
         goal = [math.radians(5), 0.0, math.radians(10), 5.0]
         r = op.move_joints(goal)
-        assert r.move_id is not None
         st = op.wait_motion(r.move_id, timeout_s=20.0)
         assert st.last_motion is not None and st.last_motion["result"] == "done"
         assert abs(secure.world.true_joints()[3] - 5.0) < 0.1

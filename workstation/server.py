@@ -793,8 +793,7 @@ def _cmd_clear_fault(c: Connection, _a: dict[str, Any]) -> str:
 def _cmd_home(c: Connection, _a: dict[str, Any]) -> str:
     robot = c.robot()
     r = robot.home()
-    assert r.move_id is not None
-    c.notify(f"homing ({r.duration_s or 0:.1f} s planned)")
+    c.notify(f"homing ({r.duration_s:.1f} s planned)")
     st = robot.wait_motion(r.move_id, timeout_s=120.0)  # polling renews the watchdog
     result = (st.last_motion or {}).get("result", "done")
     if result != "done":

@@ -20,7 +20,6 @@ def move_and_settle(
     time after which a frame shows the robot at rest. A move that ends other than ``done``
     raises FaultError."""
     r = robot.move_joints(list(q), speed_scale=speed, watchdog_s=5.0)
-    assert r.move_id is not None
 
     def check(_st: object) -> None:
         ctx.check_cancel()

@@ -36,6 +36,7 @@ from protocol.messages import (
     EmptyRequest,
     Event,
     HomeRequest,
+    MoveAccepted,
     MoveJointsRequest,
     MovePoseRequest,
     RobotState,
@@ -69,11 +70,11 @@ class _Reply:
         self.started: Started | None = None
 
     def accept(self, state: RobotState, move_id: int, duration_s: float) -> None:
-        reply = CommandReply(command=self.command, message=self.message, state=state,
+        reply = MoveAccepted(command=self.command, message=self.message, state=state,
                              move_id=move_id, duration_s=duration_s)
         data = encode(reply)
-        CommandReply.model_validate_json(data)  # the state inside was built unvalidated
-        self.started = Started(data, encoding_of(CommandReply), move_id)
+        MoveAccepted.model_validate_json(data)  # the state inside was built unvalidated
+        self.started = Started(data, encoding_of(MoveAccepted), move_id)
 
     def reply(self) -> Started:
         if self.started is None:
