@@ -25,7 +25,7 @@ from daemon.config import ConfigError, RobotConfig, default_sim_config, load_con
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, TrusbotError
 from protocol.messages import RobotState
-from protocol.zenoh_config import ZenohSettings, open_session, session_user
+from protocol.zenoh_config import ZenohSettings, open_session, session_user, with_env_file
 
 app = typer.Typer(
     help="trusbot: TRUS robot control and image guidance.",
@@ -63,19 +63,16 @@ ConnectOpt = Annotated[
 ]
 SystemOpt = Annotated[str, typer.Option("--system", help="System name in the key expressions.")]
 DEFAULT_CONNECT = ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"]  # robot and guidance services
-ZENOH_CONFIG_ENV = "TRUSBOT_ZENOH_CONFIG"
-"""An identity's zenoh config (``trusbot security init``): TLS, user/password, its ACL."""
 
 
 def _settings(connect: list[str] | None) -> ZenohSettings:
-    """The CLI's zenoh session: peer mode to ``connect`` (default: both services on loopback),
-    with the identity's config file when ``$TRUSBOT_ZENOH_CONFIG`` names one."""
-    conf = os.environ.get(ZENOH_CONFIG_ENV)
-    return ZenohSettings(
-        mode="peer",
-        connect=connect or DEFAULT_CONNECT,
-        config_file=Path(conf) if conf else None,
-    )
+    """The CLI's zenoh session: peer mode, with the identity's config file when
+    ``$TRUSBOT_ZENOH_CONFIG`` names one. It connects to ``--connect`` when given, else to the
+    file's endpoints, else to both services on loopback."""
+    resolved = with_env_file(ZenohSettings(mode="peer", connect=DEFAULT_CONNECT))
+    if connect:
+        return resolved.model_copy(update={"connect": list(connect)})
+    return resolved
 
 
 CLI_ID = session_user(_settings(None)) or f"cli-{os.getpid()}"
@@ -767,6 +764,13 @@ def print_probe_calibration(cal: dict[str, Any], cal_id: str | None = None) -> N
     for depth, (sx, sy) in cal["scales_mm_per_px"].items():
         table.add_row(f"scales at {depth} mm", f"sx {sx:.5f}, sy {sy:.5f} mm/px", "")
     table.add_row("residual RMS", f"{cal['residual_rms_mm']:.4f} mm", "")
+    val = cal.get("validation")
+    if val:  # calib.probe.heldout: the lines of poses kept out of the fit, mm
+        mm = {k: "-" if val.get(k) is None else f"{val[k]:.4f} mm"
+              for k in ("rms_mm", "max_abs_mm", "inlier_rms_mm")}
+        table.add_row(f"held-out error ({val['scheme']}, {val['n_folds']} folds)",
+                      f"RMS {mm['rms_mm']}, max {mm['max_abs_mm']} "
+                      f"(kept lines: RMS {mm['inlier_rms_mm']})", "")
     obs = cal.get("observability", {})
     table.add_row(
         "observable",

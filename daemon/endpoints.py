@@ -9,16 +9,25 @@ it. :func:`open_service_session` opens the service's session and turns that fail
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from pathlib import Path
 
 import zenoh
 
-from protocol.zenoh_config import ZenohSettings, open_session
+from protocol.zenoh_config import (
+    ZENOH_CONFIG_ENV,
+    ZenohSettings,
+    file_endpoints,
+    open_session,
+    with_env_file,
+)
 
 _TCP = re.compile(r"^(?:tcp|tls|ws)/(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:/]+)):(?P<port>\d+)")
 _LISTEN = "0A"
+
+log = logging.getLogger(__name__)
 
 
 class EndpointTakenError(RuntimeError):
@@ -86,13 +95,24 @@ def describe_holder(endpoint: str) -> str:
 
 def open_service_session(settings: ZenohSettings, service: str) -> zenoh.Session:
     """:func:`protocol.zenoh_config.open_session` for ``service`` (its security checked), with
-    a taken listen endpoint refused as :class:`EndpointTakenError` naming its holder."""
+    a taken listen endpoint refused as :class:`EndpointTakenError` naming its holder. A service
+    whose settings name no config file takes ``$TRUSBOT_ZENOH_CONFIG``'s, endpoints included
+    (``protocol.zenoh_config.with_env_file``)."""
+    resolved = with_env_file(settings)
+    if resolved is not settings:
+        log.info("%s: zenoh config %s (%s), listen %s connect %s", service,
+                 resolved.config_file, ZENOH_CONFIG_ENV, resolved.listen or "(the file's)",
+                 resolved.connect or "(the file's)")
+        settings = resolved
     try:
         return open_session(settings, check=service)
     except zenoh.ZError as exc:
         if "already in use" not in str(exc):
             raise
-        taken = [ep for ep in settings.listen if ep.split("#")[0] in str(exc)] or settings.listen
+        listen = settings.listen or (
+            file_endpoints(settings.config_file)[0] if settings.config_file else []
+        )
+        taken = [ep for ep in listen if ep.split("#")[0] in str(exc)] or listen
         raise EndpointTakenError(
             f"the {service} cannot listen on {', '.join(taken)}: the address is in use, "
             f"{describe_holder(taken[0])}. Stop that process (a stale service from an earlier "

@@ -29,6 +29,7 @@ from daemon.config import RobotConfig
 from daemon.endpoints import EndpointTakenError, describe_holder
 from daemon.kinematics import kinematics_from_config
 from daemon.robot.service import RobotService, run_until_signal
+from daemon.security.check import InsecureConfigError
 from daemon.supervise import (
     CHILD_DIED_EXIT,
     Death,
@@ -37,6 +38,7 @@ from daemon.supervise import (
     exit_status,
     stop_child,
 )
+from protocol.zenoh_config import ZENOH_CONFIG_ENV
 
 log = logging.getLogger(__name__)
 
@@ -196,7 +198,21 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
     image guidance on its own computer: its image processing can never stall the control loop
     or the simulated drives (which share the in-process virtual CAN bus with the robot
     service, so they stay with it).
+
+    ``$TRUSBOT_ZENOH_CONFIG`` names one identity's file; a service started alone takes it,
+    but with both services (one identity each) it is refused unless both name their own
+    files (``[zenoh] config_file``, ``[guidance.zenoh] config_file``).
     """
+    env_file = os.environ.get(ZENOH_CONFIG_ENV, "").strip()
+    if env_file and robot and guidance and (
+        config.zenoh.config_file is None or config.guidance.zenoh.config_file is None
+    ):
+        raise InsecureConfigError(
+            f"{ZENOH_CONFIG_ENV}={env_file} names one identity's zenoh config, but `trusbot up` "
+            "runs the robot and the guidance services, one identity each: set [zenoh] "
+            "config_file and [guidance.zenoh] config_file in the robot config instead (the "
+            f"robot/ and guidance/ files of `trusbot security init`), or unset {ZENOH_CONFIG_ENV}"
+        )
     with ExitStack() as stack:
         world = None
         service: RobotService | None = None

@@ -4,6 +4,8 @@ endpoints, multicast and gossip scouting off)."""
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
@@ -12,6 +14,13 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 _ENDPOINT_PROTOCOLS = ("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/", "ws/")
 
+
+ZENOH_CONFIG_ENV = "TRUSBOT_ZENOH_CONFIG"
+"""Names an identity's zenoh config file (``trusbot security init``: TLS, user/password, ACL,
+endpoints) for every session of this process that names none in its own settings."""
+
+SECURE_PROTOCOLS = ("tls/", "quic/", "unixsock-stream/")
+"""Endpoints a secure configuration may use (TLS or QUIC; unix sockets stay on the host)."""
 
 LEASE_MS = 2000
 """Default link lease: bounds how late a service sees a frozen or unplugged client's liveliness
@@ -47,6 +56,37 @@ class ZenohSettings(BaseModel):
                     f"endpoint {ep!r} must start with one of {', '.join(_ENDPOINT_PROTOCOLS)}"
                 )
         return value
+
+
+def file_endpoints(path: Path) -> tuple[list[str], list[str]]:
+    """The ``listen`` and ``connect`` endpoints a zenoh config file gives (empty if none)."""
+    conf = zenoh.Config.from_file(str(path))
+    out: list[list[str]] = []
+    for what in ("listen", "connect"):
+        try:
+            eps = json.loads(conf.get_json(f"{what}/endpoints"))
+        except (ValueError, KeyError):
+            eps = []
+        out.append([str(e) for e in eps] if isinstance(eps, list) else [])
+    return out[0], out[1]
+
+
+def with_env_file(
+    settings: ZenohSettings, env: Mapping[str, str] | None = None
+) -> ZenohSettings:
+    """``settings`` with the file named by ``$TRUSBOT_ZENOH_CONFIG`` when they name no
+    ``config_file`` of their own (unchanged otherwise). The file's endpoints stand: each of
+    the settings' endpoint lists gives way where the file has its own, so a service or a
+    client started with an identity's file listens and connects where that file says."""
+    path = (os.environ if env is None else env).get(ZENOH_CONFIG_ENV, "").strip()
+    if not path or settings.config_file is not None:
+        return settings
+    listen, connect = file_endpoints(Path(path))
+    return settings.model_copy(update={
+        "config_file": Path(path),
+        "listen": [] if listen else settings.listen,
+        "connect": [] if connect else settings.connect,
+    })  # fmt: skip
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:

@@ -657,3 +657,68 @@ def test_a_config_files_endpoints_stand_unless_the_settings_give_their_own(
                                       listen=["tls/127.0.0.1:1"]))
     assert json.loads(conf.get_json("listen/endpoints")) == ["tls/127.0.0.1:1"]
     assert json.loads(conf.get_json("transport/link/tx/lease")) == 2000
+
+
+# ---------------------------------------------------------------------------------------------
+# one way to load the configuration: $TRUSBOT_ZENOH_CONFIG everywhere (issue 23, item 2)
+
+
+def test_a_service_takes_the_env_file_with_its_endpoints(
+    ident: SecurityLayout, channel: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``TRUSBOT_ZENOH_CONFIG=robot/zenoh.json5 trusbot robotd`` with the robot config's plain
+    default listen: the service listens where the file says, over TLS; nobody gets an answer
+    on the plain endpoint of the robot config, and the operator's file reaches it."""
+    from daemon.robot.service import RobotService
+
+    plain = f"tcp/127.0.0.1:{free_port()}"
+    data = make_config(channel, tmp_path).model_dump(mode="python")
+    data["zenoh"] = {"listen": [plain]}  # what a default robot.toml says
+    cfg = type(make_config(channel, tmp_path)).model_validate(data)
+    monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("robot")))
+    with SimRobotWorld(cfg), RobotService(cfg):
+        with open_session(ZenohSettings(connect=[plain], lease_ms=None)) as anyone:
+            assert _get(anyone, KEYS.robot_cmd("state", "ws1")) == []
+        with open_session(settings(ident, "ws1")) as ws1:
+            got = _get(ws1, KEYS.robot_cmd("state", "ws1"), timeout_s=5.0)
+            assert len(got) == 1 and got[0].ok is not None
+
+
+def test_a_secure_file_with_a_plain_endpoint_is_refused(ident: SecurityLayout) -> None:
+    """Even on loopback: a secure file (an identity's) beside a plain tcp/ listen would serve
+    this host unprotected while its users believe it is protected."""
+    s = ZenohSettings(config_file=ident.config("robot"), listen=["tcp/127.0.0.1:7447"])
+    with pytest.raises(InsecureConfigError, match=r"tcp/127\.0\.0\.1:7447.*plain tcp in a secure"):
+        check_secure(zenoh_config(s), what="robot service")
+    assert posture(zenoh_config(ZenohSettings(listen=["tcp/127.0.0.1:7447"]))).problems == []
+
+
+def test_the_cli_connects_where_the_identity_file_says(
+    ident: SecurityLayout, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The README's ``TRUSBOT_ZENOH_CONFIG=ws2/zenoh.json5 trusbot robot take-control``: the
+    CLI's loopback defaults no longer replace the file's endpoints; --connect still does."""
+    from client.cli import DEFAULT_CONNECT, _settings
+
+    monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("ws2")))
+    raw = _raw_config(ident, "ws2")
+    conf = zenoh_config(_settings(None))
+    assert json.loads(conf.get_json("connect/endpoints")) == raw["connect"]["endpoints"]
+    assert json.loads(conf.get_json("connect/endpoints")) != DEFAULT_CONNECT
+    conf = zenoh_config(_settings(["tls/127.0.0.1:1"]))
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tls/127.0.0.1:1"]
+    monkeypatch.delenv("TRUSBOT_ZENOH_CONFIG")
+    assert json.loads(zenoh_config(_settings(None)).get_json("connect/endpoints")) == (
+        DEFAULT_CONNECT
+    )
+
+
+def test_up_refuses_one_identity_for_two_services(
+    ident: SecurityLayout, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from daemon.config import default_sim_config
+    from daemon.launch import run_services
+
+    monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("robot")))
+    with pytest.raises(InsecureConfigError, match=r"\[guidance.zenoh\] config_file"):
+        run_services(default_sim_config(), sim=True, demo=False)

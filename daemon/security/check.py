@@ -127,7 +127,25 @@ def posture(conf: zenoh.Config) -> SecurityPosture:
             problems.append("access_control/default_permission is not 'deny'")
         if multicast is None or multicast:
             problems.append("scouting/multicast/enabled is not false")
+    elif _intends_security(conf):
+        # loopback only, but the file is a secure one (an identity's, from `security init`):
+        # a plain endpoint in it would serve the host unprotected while the site believes
+        # otherwise (e.g. a service's default tcp/ listen beside $TRUSBOT_ZENOH_CONFIG)
+        for ep in (*listen, *connect):
+            proto, _ = endpoint_host(ep)
+            if proto not in SECURE_PROTOCOLS and proto not in LOCAL_PROTOCOLS:
+                problems.append(f"endpoint {ep!r} is plain {proto.rstrip('/')} in a secure "
+                                "configuration (TLS, users or access control set): use tls/...")
     return SecurityPosture(str(mode), listen, connect, exposed, problems)
+
+
+def _intends_security(conf: zenoh.Config) -> bool:
+    """Whether ``conf`` sets any of TLS certificates, a user/password or access control."""
+    tls = _get(conf, "transport/link/tls") or {}
+    usr = _get(conf, "transport/auth/usrpwd") or {}
+    acl = _get(conf, "access_control") or {}
+    return bool(tls.get("root_ca_certificate") or tls.get("listen_certificate")
+                or tls.get("connect_certificate") or usr.get("user") or acl.get("enabled"))
 
 
 def check_secure(
@@ -140,9 +158,10 @@ def check_secure(
     """
     p = posture(conf)
     if p.problems:
+        where = (f"zenoh reachable beyond this host ({', '.join(p.exposed)}) without protection"
+                 if p.exposed else "a secure configuration with a plain endpoint")
         msg = (
-            f"refusing to start the {what}: zenoh reachable beyond this host "
-            f"({', '.join(p.exposed)}) without protection: "
+            f"refusing to start the {what}: {where}: "
             + "; ".join(p.problems)
             + ". Generate a secure configuration with `trusbot security init DIR`, "
             "listen on loopback only, or pass --insecure to run unprotected anyway."
