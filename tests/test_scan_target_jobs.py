@@ -217,9 +217,19 @@ def test_cancelled_scan_keeps_what_was_acquired(rig: StackRig) -> None:
     wait_for(lambda: call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job),
                           JobsReply, 5.0).jobs[0].progress.message.startswith("frame 6"),
              timeout_s=30.0, what="a few frames")
+    # a job is its starter's: another client (not the robot's commander) cannot cancel it;
+    # it may stop the robot (anyone may), which is not tried here
+    with pytest.raises(NotPermittedError, match=r"'ws1' started it and 'ws1' commands"):
+        call(rig.session, K.guidance_cmd("cancel", "ws2"), JobRequest(job_id=job), JobReply,
+             5.0)
+    st = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(job_id=job), JobsReply,
+              5.0).jobs[0]
+    assert st.progress.state is JobState.RUNNING
+    assert rig.robot.state().mode is not RobotMode.STOPPED  # the refusal stopped nothing
     call(rig.session, K.guidance_cmd("cancel", ME), JobRequest(job_id=job), JobReply, 5.0)
     st = _wait(rig, job, 20.0)
     assert st.progress.state is JobState.CANCELLED
+    assert st.progress.message == f"cancelled by {ME}"
     assert rig.robot.state().mode is RobotMode.STOPPED
     path = Path(rig.config.guidance.storage_dir) / "scans" / "partial.nrrd"
     assert path.exists()

@@ -304,9 +304,8 @@ def start_handeye_job(svc: Any, req: CalibrateHandEyeRequest) -> Job:
             "calibrate_handeye needs a fixed-probe system: [kinematics] model = 'arm6' "
             f"(this one is {config.kinematics.model!r}; the TRUS probe has calibrate_probe)",
             {"model": config.kinematics.model})
-    assert svc.robot is not None and svc.frames is not None
     job = HandEyeCalibrationJob(
-        config, svc.robot.acting_for(req.client), svc.frames,
+        config, svc.robot_client().acting_for(req.client), svc.frame_source(),
         ScannerControl(config, svc.sim_world),
         lambda result, prov, active: str(svc.store.save("handeye", result, prov,
                                                         activate=active)))

@@ -38,6 +38,8 @@ class Job:
     error: ErrorReply | None = None
     thread: threading.Thread | None = None
     started: float = field(default_factory=time.monotonic)
+    cancelled_by: str | None = None
+    """Who cancelled it (a client, or the dead-man's reason); None while not cancelled."""
 
     def progress(self) -> JobProgress:
         return JobProgress(
@@ -79,6 +81,10 @@ class JobContext:
 
 
 JobFn = Callable[[JobContext], dict[str, Any]]
+
+
+def _why(job: Job) -> str:
+    return f"cancelled by {job.cancelled_by}" if job.cancelled_by else "cancelled"
 
 
 class JobRunner:
@@ -142,7 +148,7 @@ class JobRunner:
         if gone_at is not None and job.started > gone_at:
             return None
         log.warning("job %s: its starter %s vanished; cancelling", job.id, client)
-        return self.cancel(job.id)
+        return self.cancel(job.id, by=f"dead-man ({client} gone or silent)")
 
     def start(self, kind: str, fn: JobFn, client: str = "anonymous") -> Job:
         if self._authorize is not None:
@@ -173,10 +179,10 @@ class JobRunner:
             job.state = JobState.DONE
             job.fraction, job.stage = 1.0, "done"
         except JobCancelledError:
-            job.state, job.stage, job.message = JobState.CANCELLED, "cancelled", "cancelled"
+            job.state, job.stage, job.message = JobState.CANCELLED, "cancelled", _why(job)
         except TrusbotError as err:
             if job.cancel.is_set():  # the robot refusing motion after a cancel's stop
-                job.state, job.stage, job.message = JobState.CANCELLED, "cancelled", "cancelled"
+                job.state, job.stage, job.message = JobState.CANCELLED, "cancelled", _why(job)
             else:
                 job.state, job.message = JobState.FAILED, str(err)
                 job.error = ErrorReply(
@@ -213,11 +219,15 @@ class JobRunner:
         with self._lock:
             return [self._jobs[i] for i in self._order if i in self._jobs]
 
-    def cancel(self, job_id: str | None) -> Job:
+    def cancel(self, job_id: str | None, by: str | None = None) -> Job:
+        """Cancel ``job_id`` (default: the running job) on behalf of ``by`` (a client, or why);
+        the robot stops first. Who may cancel is the caller's check (the service's)."""
         job = self.get(job_id) if job_id is not None else self.running()
         if job is None:
             raise NotFoundError("no job is running", {"job_id": job_id})
         if job.state is JobState.RUNNING:
+            if job.cancelled_by is None:
+                job.cancelled_by = by
             job.cancel.set()
             self._safe_stop(f"cancel of job {job.id}")
         return job

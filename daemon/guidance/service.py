@@ -38,6 +38,7 @@ from protocol.client import RobotClient
 from protocol.codec import MAX_REPLY_BYTES, encode, encoding_of
 from protocol.errors import (
     BusyError,
+    InternalError,
     InvalidArgumentError,
     NotFoundError,
     NotPermittedError,
@@ -57,6 +58,7 @@ from protocol.messages import (
     JobReply,
     JobRequest,
     JobsReply,
+    JobState,
     RobotState,
     ScanRequest,
     SimSceneRequest,
@@ -196,11 +198,21 @@ class GuidanceService:
                 encoding=encoding_of(JobProgress),
             )
 
+    def robot_client(self) -> RobotClient:
+        """The robot service's client (an InternalError before the service has started)."""
+        if self.robot is None:
+            raise InternalError("the guidance service is not started (no robot client)")
+        return self.robot
+
+    def frame_source(self) -> FrameSource:
+        if self.frames is None:
+            raise InternalError("the guidance service is not started (no frame source)")
+        return self.frames
+
     def _authorize_job(self, client: str, kind: str) -> None:
         """A job moves the robot as this service (a delegate of the robot's commander), so only
         the robot's commander, or anyone while no one commands it, may start one."""
-        assert self.robot is not None
-        commander = self.robot.state().commander
+        commander = self.robot_client().state().commander
         if commander is not None and commander != client:
             raise NotPermittedError(
                 f"cannot start {kind}: the robot is commanded by {commander!r}; "
@@ -208,10 +220,25 @@ class GuidanceService:
                 {"commander": commander, "client": client},
             )
 
+    def _authorize_cancel(self, client: str, job: Job) -> None:
+        """A job is its starter's: another client cancels it only with the robot's command
+        (the commander, or anyone while no one commands; take_control is logged); ``stop``
+        stays open to anyone. An allowed cancel of another's job is logged."""
+        commander = self.robot_client().state().commander
+        if commander is not None and commander != client:
+            raise NotPermittedError(
+                f"cannot cancel job {job.id} ({job.kind}): {job.client!r} started it and "
+                f"{commander!r} commands the robot; take_control first (it is logged), or "
+                "stop the robot (anyone may)",
+                {"job_id": job.id, "starter": job.client, "commander": commander,
+                 "client": client},
+            )  # fmt: skip
+        log.warning("job %s (%s) of %s cancelled by %s (commander: %s)", job.id, job.kind,
+                    job.client, client, commander or "no one")
+
     def _stop_robot(self, why: str) -> None:
-        assert self.robot is not None
         log.warning("stopping the robot: %s", why)
-        self.robot.stop()
+        self.robot_client().stop()
 
     def set_depth(self, depth_mm: float) -> bool:
         """Change the scanner's depth setting; False where this scanner cannot be driven."""
@@ -240,8 +267,7 @@ class GuidanceService:
         """At the door of every job (daemon/guidance/door.py): no job running, ``client`` may
         start one, the robot enabled and homed (``ready``); returns its joints."""
         door.require_idle(self.jobs)
-        assert self.robot is not None
-        st = door.require_ready(self.robot, job, client, ready)
+        st = door.require_ready(self.robot_client(), job, client, ready)
         return [j.position for j in st.joints]
 
     def _rejected(self, key: str, err: TrusbotError) -> None:
@@ -251,14 +277,12 @@ class GuidanceService:
         k = self.keys.guidance_cmd_base
 
         def frame(_r: EmptyRequest) -> FrameReply:
-            assert self.frames is not None
-            f = self.frames.latest()
+            f = self.frame_source().latest()
             if f is None:
                 raise NotFoundError("no frame grabbed yet")
             return FrameReply(info=f.info, png_base64=base64.b64encode(png_bytes(f.image)).decode())
 
         def calibrate_probe(r: CalibrateProbeRequest) -> JobReply:
-            assert self.robot is not None and self.frames is not None
             self._trus_only("calibrate_probe")
             q0 = self._door("calibrate_probe", r.client)
             door.check_probe_depths(r.depth_mm, r.second_depth_mm, self.current_depth(),
@@ -266,8 +290,8 @@ class GuidanceService:
                                     drivable=self.sim_world is not None)
             job = ProbeCalibrationJob(
                 self.config,
-                self.robot.acting_for(r.client),
-                self.frames,
+                self.robot_client().acting_for(r.client),
+                self.frame_source(),
                 self.kinematics,
                 self.set_depth,
                 self.current_depth,
@@ -303,7 +327,12 @@ class GuidanceService:
             return JobsReply(jobs=[j.status() for j in self.jobs.list()], instance=self.instance)
 
         def cancel(r: JobRequest) -> JobReply:
-            return JobReply(job=self.jobs.cancel(r.job_id).status())
+            job = self.jobs.get(r.job_id) if r.job_id is not None else self.jobs.running()
+            if job is None:
+                raise NotFoundError("no job is running", {"job_id": r.job_id})
+            if job.state is JobState.RUNNING and r.client != job.client:
+                self._authorize_cancel(r.client, job)
+            return JobReply(job=self.jobs.cancel(job.id, by=r.client).status())
 
         def calibration(r: CalibrationRequest) -> CalibrationReply:
             if r.action == "list":
@@ -324,9 +353,9 @@ class GuidanceService:
             )
 
         def scan_jobs(job: str, client: str) -> GuidanceJobs:
-            assert self.robot is not None and self.frames is not None
             self._trus_only(job)
-            return GuidanceJobs(self.config, self.robot.acting_for(client), self.frames,
+            return GuidanceJobs(self.config, self.robot_client().acting_for(client),
+                                self.frame_source(),
                                 self.kinematics, self.store, self.current_depth)
 
         def scan(r: ScanRequest) -> JobReply:
