@@ -425,8 +425,9 @@ def test_plain_tcp_refused(ident: SecurityLayout, robot_only: Probe, mode: str) 
 
 
 class SecureRig:
-    def __init__(self, layout: SecurityLayout, channel: str, tmp_path: Path) -> None:
-        data = make_config(channel, tmp_path).model_dump(mode="python")
+    def __init__(self, layout: SecurityLayout, channel: str, tmp_path: Path,
+                 **overrides: Any) -> None:
+        data = make_config(channel, tmp_path, **overrides).model_dump(mode="python")
         data["zenoh"] = settings(layout, "robot").model_dump(mode="python")
         self.config = type(make_config(channel, tmp_path)).model_validate(data)
         self.layout = layout
@@ -722,3 +723,31 @@ def test_up_refuses_one_identity_for_two_services(
     monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("robot")))
     with pytest.raises(InsecureConfigError, match=r"\[guidance.zenoh\] config_file"):
         run_services(default_sim_config(), sim=True, demo=False)
+
+
+def test_a_late_observer_gets_the_cached_state_under_the_acl(
+    ident: SecurityLayout, channel: str, tmp_path: Path
+) -> None:
+    """robot/state's late-joiner cache through the generated ACL: with the state published
+    every 10 s, an observer that joins gets the last state from the cache at once (within
+    3 s: the connect and the history query), not from the next live sample."""
+    rig = SecureRig(ident, channel, tmp_path, loop__state_publish_hz=0.1)
+    try:
+        op = RobotClient(rig.session("ws1"), client_id="ws1", timeout_s=5.0)
+        wait_for(lambda: op.state().mode is RobotMode.DISABLED, what="start-up over TLS + ACL")
+        time.sleep(10.5)  # one live sample is in the cache now
+        states: list[RobotState] = []
+        viewer = rig.session("viewer")
+        sub = zext.declare_advanced_subscriber(
+            viewer,
+            KEYS.robot_state,
+            lambda s: states.append(RobotState.model_validate_json(s.payload.to_bytes())),
+            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+        try:
+            wait_for(lambda: bool(states), timeout_s=3.0, what="the cached robot/state")
+            assert states[0].mode is RobotMode.DISABLED
+        finally:
+            sub.undeclare()
+    finally:
+        rig.close()

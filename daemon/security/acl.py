@@ -221,6 +221,10 @@ def service_acl(service: Identity, peers: Iterable[Identity], ck: CommandKeys) -
                 flow,
                 r.adv,
             )
+        if r.adv:
+            # the late-joiner cache answers its history query (on @adv) with the cached
+            # sample, whose key is the publisher's own (robot/state), not the @adv key
+            acl.allow(sid, "cache", ["reply"], "egress", r.puts[:1])
         # presence: the peer holds alive/<its name> and beats on it (puts); everyone may
         # watch alive/*
         acl.allow(sid, "alive", ["liveliness_token"], "ingress", [k.alive(peer.name)])
@@ -273,6 +277,8 @@ def _as_client(acl: _Acl, svc: Identity, me: Identity, ck: CommandKeys) -> None:
             flow,
             r.adv,
         )
+    if r.adv:  # the late-joiner cache's reply, on the publisher's own key
+        acl.allow(sid, "cache", ["reply"], "ingress", r.puts[:1])
     acl.allow(sid, "alive", ["liveliness_token"], "egress", [k.alive(me.name)])
     acl.allow(sid, "beat", ["put"], "egress", [k.alive(me.name)])
     acl.allow(sid, "beats", ["declare_subscriber"], "ingress", [alive_all])
