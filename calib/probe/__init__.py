@@ -2,8 +2,8 @@
 
 One module per algorithm: ``scale`` (S, II-C), ``isocenter`` (O, eq. 3-4), ``orientation``
 (X, eq. 6-9), ``offset`` (n and x, eq. 10-12), ``refine`` (joint robust refinement and
-covariance), ``observability`` (Jacobian SVD verdict), ``planner`` (poses), ``pipeline``
-(all of it, the frozen result with ``to_dict``); ``model`` holds the shared types.
+covariance), ``observability`` (Jacobian verdict: excitation and SVD), ``planner`` (poses),
+``pipeline`` (all of it, the frozen result with ``to_dict``); ``model`` holds the shared types.
 """
 
 from calib.probe.isocenter import IsocenterResult, depth_pairs, isocenter_from_depths

@@ -26,7 +26,11 @@ offset is then ``d = mean(nᵀ R_p_i)``. Each observation contributes two points
 
 Unknowns: n (3,) unit in R, x (3,) mm in P, d mm. x along a direction ``w`` with ``nᵀ R_i w``
 the same for every pose is unobservable (e.g. all poses related by rotations about n and
-translations parallel to the plane); the rank check names the components.
+translations parallel to the plane); the rank check names the components. Each row
+``nᵀ (R_i - R_j)`` has entries of at most 2 (a difference of two unit vectors): the physical
+scale of each column of eq. 12 is ``2 √N`` (N pairs), against which
+``calib.probe.observability`` finds a column of rounding noise (poses that all share one
+rotation: eq. 12 is 0 = 0 for x).
 """
 
 from __future__ import annotations
@@ -129,7 +133,8 @@ def solve_offset(observations: Sequence[LineObservation], scales: Mapping[float,
     XI_j = np.einsum("nab,nb->na", R[oj] @ Xa, pts[j_])
     b = (XI_j - XI_i + t[oj] - t[oi]) @ n                              # eq. 12, right
     ob = require_observable(
-        analyse_jacobian(A, OFFSET_NAMES, min_relative_sv),
+        analyse_jacobian(A, OFFSET_NAMES, min_relative_sv,
+                         column_scales=np.full(3, 2.0 * np.sqrt(len(A)))),
         "eq. 12 is rank deficient: the poses do not tilt the plane normal in the probe frame "
         "(translations parallel to the plane and rotations about its normal add nothing)")
     x, *_ = np.linalg.lstsq(A, b, rcond=None)

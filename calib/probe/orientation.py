@@ -25,7 +25,10 @@ a common rotation. The update uses the exact exponential ``e^δ̂`` so X stays a
 
 Unknowns: X (3x3 rotation, the rotation of T_P_I). The rotation of X about the plane normal
 (seen in I) is unobservable when every pose differs from the others by a rotation about the
-normal; the rank check names it.
+normal; the rank check names it. When every pose has the same rotation ``R_i`` (translations
+only), ``f_ijk(X) = det(l_i, l_j, l_k) = 0`` for every X (the l_i lie in the image plane): the
+columns of eq. 9 are rounding noise, whatever the detection noise, and all of X is free; the
+excitation check (column norms against ``TRIPLE_BOUND``) names rot_x_I, rot_y_I and rot_z_I.
 """
 
 from __future__ import annotations
@@ -56,10 +59,16 @@ from calib.probe.observability import (
     require_observable,
 )
 
-__all__ = ["ROTATION_NAMES", "OrientationResult", "coplanarity_system", "solve_orientation"]
+__all__ = ["ROTATION_NAMES", "TRIPLE_BOUND", "OrientationResult", "coplanarity_system",
+           "solve_orientation"]
 
 ROTATION_NAMES = ("rot_x_I", "rot_y_I", "rot_z_I")
 """Components of δ (eq. 7): rotations of X about the image axes x_I, y_I, z_I (rad)."""
+
+TRIPLE_BOUND = 3.0
+"""Bound of ``|∂f_ijk/∂δ_c|`` (per rad) of one row of eq. 9: three terms, each a cross product
+of unit lines times a unit line turned by a unit rotation. Its column norm at full excitation
+is ``3 √T`` (T triples): the physical scale ``c`` of ``calib.probe.observability``."""
 
 
 @dataclass(frozen=True)
@@ -132,9 +141,11 @@ def solve_orientation(observations: Sequence[LineObservation], scales: Mapping[f
         g, f = coplanarity_system(R, ell, X)
         if it == 1:
             ob = require_observable(
-                analyse_jacobian(g, ROTATION_NAMES, min_relative_sv),
+                analyse_jacobian(g, ROTATION_NAMES, min_relative_sv,
+                                 column_scales=np.full(3, TRIPLE_BOUND * np.sqrt(len(g)))),
                 "the line triples do not fix this rotation of X (eq. 9 is rank deficient): "
-                "the poses differ only by rotations about the plane normal")
+                "the poses differ only by rotations about the plane normal, or not in "
+                "rotation at all (translations only)")
             cond = ob.condition
         delta, *_ = np.linalg.lstsq(g, -f, rcond=None)
         X = X @ so3_exp(delta)                               # X_0 ← X_0 e^δ̂ (eq. 7)

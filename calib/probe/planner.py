@@ -193,10 +193,14 @@ def plan_poses(kinematics: TrusKinematics, limits: JointLimits, T_P_I: ArrayLike
 
     scal = {float(D): scales[float(D)] for D in depths}
 
-    def jac(obs: list[LineObservation]) -> tuple[FloatArray, tuple[str, ...]]:
+    def model(obs: list[LineObservation]) -> tuple[PlaneModel, FloatArray]:
         m = PlaneModel.build(obs, T_PI[:3, :3], n, O_uv, scal, second_depth_mm is not None,
                              refine_scales, 150.0, depths)
-        return m.jacobian(m.seed(T_PI[:3, 3], d_mm)), m.names
+        return m, m.seed(T_PI[:3, 3], d_mm)
+
+    def jac(obs: list[LineObservation]) -> tuple[FloatArray, tuple[str, ...]]:
+        m, th = model(obs)
+        return m.jacobian(th), m.names
 
     # Column scales from all candidates (so rad, mm, px, mm/px weigh alike).
     all_obs = [o for k, T in enumerate(Ts) for o in rows(T, dual_ok[k])]
@@ -222,8 +226,10 @@ def plan_poses(kinematics: TrusKinematics, limits: JointLimits, T_P_I: ArrayLike
         H = H + Jb.T @ Jb
         chosen.append(best)
     obs = [o for s, k in enumerate(chosen) for o in rows(Ts[k], s < n_dual)]
-    Jp, names = jac(obs)
-    ob = require_observable(analyse_jacobian(Jp, names, min_relative_sv),
+    m_plan, th_plan = model(obs)
+    ob = require_observable(analyse_jacobian(m_plan.jacobian(th_plan), m_plan.names,
+                                             min_relative_sv,
+                                             column_scales=m_plan.column_scales(th_plan)),
                             "the planned poses do not excite this parameter")
     return PosePlan(np.stack([cand[k] for k in chosen]), np.stack([Ts[k] for k in chosen]),
                     np.array([inc[k] for k in chosen]),

@@ -201,6 +201,34 @@ class PlaneModel:
                 J[sel, k + 2 * c + 1] = nRX[sel, 1] * du[sel, 1]
         return J
 
+    def column_scales(self, th: FloatArray) -> FloatArray:
+        """``c`` (p,): the norm of each Jacobian column at full excitation (the physical scale
+        of ``calib.probe.observability``), from the bound of every residual's derivative —
+        ``|∂r/∂δ| ≤ |I_p|`` mm/rad, ``|∂r/∂x| ≤ 1``, ``|∂r/∂(a, b)| ≤ |q| / |m|`` mm/rad
+        (q the point in R, m the unnormalised normal), ``|∂r/∂d| = 1``, ``|∂r/∂O| ≤ s``
+        mm/px, ``|∂r/∂s| ≤ |u - O_u|``, ``|v - O_v|`` px; each bound is a direction cosine of 1
+        in the formulas of :meth:`jacobian`."""
+        X, x, _n, _d, O_uv, S = self.unpack(th)
+        pI = self.image_points(O_uv, S)
+        q = np.einsum("mab,mb->ma", self.R, pI @ X.T + x) + self.t
+        t1, t2 = tangent_basis(self.n_hat)
+        m_norm = float(np.linalg.norm(self.n_hat + th[6] * t1 + th[7] * t2))
+        rows = float(np.sqrt(self.uv.shape[0]))
+        c = np.empty(len(self.names))
+        c[0:3] = np.linalg.norm(pI)
+        c[3:6] = rows
+        c[6:8] = np.linalg.norm(q) / m_norm
+        c[8] = rows
+        s = S[self.depth_idx]
+        k = 9
+        if self.refine_isocenter:
+            c[k:k + 2] = np.linalg.norm(s, axis=0)
+            k += 2
+        if self.refine_scales:
+            du = self.uv - O_uv
+            for i in range(len(self.depths)):
+                c[k + 2 * i:k + 2 * i + 2] = np.linalg.norm(du[self.depth_idx == i], axis=0)
+        return c
 
 
 @dataclass(frozen=True)
@@ -279,7 +307,8 @@ def refine_jointly(observations: Sequence[LineObservation], X: ArrayLike, x_mm: 
     th = model.seed(x0, float(d_mm))
     note = ("translations parallel to the plane and rotations about its normal add nothing; "
             "with one depth setting O trades with x")
-    require_observable(analyse_jacobian(model.jacobian(th), model.names, min_relative_sv), note)
+    require_observable(analyse_jacobian(model.jacobian(th), model.names, min_relative_sv,
+                                        column_scales=model.column_scales(th)), note)
     r0 = model.residuals(th)
     f_scale = max(3.0 * _mad_sigma(r0), 1e-3)
     nfev = 0
@@ -327,7 +356,8 @@ def refine_jointly(observations: Sequence[LineObservation], X: ArrayLike, x_mm: 
     sigma2 = float(np.sum(r[inl] ** 2) / (m_in - p))
     Jin = J[inl]
     cov = np.asarray(sigma2 * np.linalg.pinv(Jin.T @ Jin), dtype=np.float64)
-    ob = analyse_jacobian(J, final.names, min_relative_sv)
+    ob = analyse_jacobian(J, final.names, min_relative_sv,
+                          column_scales=final.column_scales(th_f))
     scales_out = {D: Scales(float(Ss[c, 0]), float(Ss[c, 1])) for c, D in
                   enumerate(model.depths)}
     for D, s in sc.items():
