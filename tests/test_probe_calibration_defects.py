@@ -4,6 +4,8 @@
    noise into unit columns, so a pose set that determines nothing (translations along the
    probe axis only) looked observable and eq. 9 then "did not converge". Now a column is
    compared with its parameter's physical scale first (``calib.probe.observability``).
+2. The CAD offset (``cad.offset_mm`` of OBS.json) was never used by the solve: now the CAD's
+   ``T_P_I = [X_0 x_0]`` is the joint refinement's second start (``calib.probe.pipeline``).
 
 The rig, the truth and the noise model are those of tests/test_calib_probe.py: ``noisy`` moves
 each line by 0.06 px along its normal and turns it by 0.035° (RMS), the simulator detector's
@@ -26,15 +28,24 @@ from calib.probe import (
 from calib.probe.model import line_direction_mm, pose_groups, so3_exp
 from calib.probe.observability import DEFAULT_MIN_EXCITATION, DEFAULT_MIN_RELATIVE_SV
 from calib.transforms import pose_difference
+from daemon.config import ProbeCadSettings
+from daemon.guidance.probe_job import (
+    ProbeObservations,
+    cad_T_P_I,
+    observations_document,
+    solve_observations,
+)
 from tests.test_calib_probe import (
     KIN,
     SCALES,
+    T_CAD,
     TRUST_O,
     TRUTH,
     X0_CAD,
     exact_obs,
     noisy,
     plan,
+    planned_obs,
 )
 
 ROT = ("rot_x_I", "rot_y_I", "rot_z_I")
@@ -116,3 +127,73 @@ def test_the_planned_pose_sets_stay_observable_with_margin(seed: int) -> None:
     assert cal.observability.observable and not cal.observability.unexcited
     dt, da = pose_difference(cal.T_P_I, TRUTH.T_P_I)
     assert dt < 0.4 and np.degrees(da) < 0.25
+
+
+# -- 2. the CAD offset as a start ----------------------------------------------------------
+# Four of the 28 lines are a wrong echo 44 px off the rig's line and turned 13.6° (signs:
+# angle, offset), on the noisy plan of seed 1 (found by a seeded search for a flipped seed).
+_WRONG = {19: (1, -1), 24: (1, -1), 22: (-1, 1), 21: (1, 1)}
+
+
+def _with_wrong_echoes() -> list[LineObservation]:
+    obs = noisy(planned_obs(1), np.random.default_rng(1030))
+    for k, (sa, so) in _WRONG.items():
+        o = obs[k]
+        th = np.deg2rad(13.608 * sa)
+        off = 43.945 * so
+        lu, lv = o.direction_px
+        ell = (np.cos(th) * lu - np.sin(th) * lv, np.sin(th) * lu + np.cos(th) * lv)
+        p = (o.point_px[0] - off * ell[1], o.point_px[1] + off * ell[0])
+        obs[k] = LineObservation(o.T_R_P, p, ell, o.depth_mm)
+    return obs
+
+
+def test_the_cad_offset_start_recovers_what_the_sequential_start_flips() -> None:
+    """The wrong echoes pull eq. 9 (plain least squares) ~100° off; refined from there the
+    solution flips (~175°, median |r| 2 mm). Started also from the CAD's [X_0 x_0] it is the
+    truth (0.07 mm, 0.05°; the clean fit's tolerance 0.3 mm / 0.15°) and the four echoes are
+    the outliers."""
+    obs = _with_wrong_echoes()
+    seq_only = calibrate_probe(obs, SCALES, X0_CAD)
+    dt, da = pose_difference(seq_only.T_P_I, TRUTH.T_P_I)
+    assert dt > 20.0 and np.degrees(da) > 90.0  # what the defect left
+    cal = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3])
+    dt, da = pose_difference(cal.T_P_I, TRUTH.T_P_I)
+    assert dt < 0.3 and np.degrees(da) < 0.15
+    assert set(cal.outliers) == set(_WRONG)
+    assert cal.start == "cad"
+    seq, cad = cal.starts
+    assert (seq.name, cad.name) == ("sequential", "cad")
+    assert np.allclose(cad.T_P_I, T_CAD)  # the start the solver was given: the CAD's
+    assert cad.median_abs_residual_mm < 0.02 < 1.0 < seq.median_abs_residual_mm
+
+
+def test_a_clean_fit_keeps_the_sequential_start() -> None:
+    """Both starts converge to one minimum on clean data: the sequential result is reported
+    and the CAD's start does not move it."""
+    obs = noisy(planned_obs(2), np.random.default_rng(2))
+    a = calibrate_probe(obs, SCALES, X0_CAD)
+    b = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3] + [1.5, -2.0, 3.0])
+    assert b.start == "sequential" and len(b.starts) == 2
+    dt, da = pose_difference(a.T_P_I, b.T_P_I)
+    assert dt < 1e-9 and da < 1e-11
+
+
+def _obs_json(obs: list[LineObservation], offset_mm: tuple[float, float, float]
+              ) -> ProbeObservations:
+    cad = ProbeCadSettings(offset_mm=offset_mm)
+    assert np.allclose(cad_T_P_I(cad)[:3, :3], X0_CAD)
+    return ProbeObservations.model_validate(observations_document(obs, SCALES, cad, None))
+
+
+def test_obs_json_cad_offset_is_used_by_the_offline_solve() -> None:
+    """OBS.json's cad.offset_mm is the refinement's start (recorded in CAL.json), and with it
+    the offline solve of the echo-corrupted frames reaches the truth."""
+    obs = _with_wrong_echoes()
+    for offset in ((10.0, 0.0, 30.0), (11.0, -1.0, 33.0)):
+        cal = solve_observations(_obs_json(obs, offset))
+        starts = {s["name"]: s for s in cal["refinement_starts"]}
+        assert starts["cad"]["offset_mm"] == pytest.approx(list(offset))
+        assert cal["refinement_start"] == "cad"
+        dt, da = pose_difference(np.asarray(cal["T_P_I"]), TRUTH.T_P_I)
+        assert dt < 0.3 and np.degrees(da) < 0.15

@@ -16,10 +16,16 @@ from calib.probe.model import (
     px_to_image_mm,
 )
 from calib.probe.observability import Observability, analyse_jacobian, require_observable
-from calib.probe.offset import OffsetResult, plane_normal_svd, solve_offset
+from calib.probe.offset import (
+    OffsetResult,
+    plane_normal_svd,
+    plane_through_points,
+    solve_offset,
+)
 from calib.probe.orientation import OrientationResult, coplanarity_system, solve_orientation
 from calib.probe.pipeline import (
     ProbeCalibration,
+    RefinementStart,
     SequentialCalibration,
     calibrate_probe,
     calibrate_sequential,
@@ -45,6 +51,7 @@ __all__ = [
     "ProbeCalibration",
     "ProbeCalibrationError",
     "RefinementResult",
+    "RefinementStart",
     "Scales",
     "SequentialCalibration",
     "UnobservableError",
@@ -58,6 +65,7 @@ __all__ = [
     "line_direction_mm",
     "plan_poses",
     "plane_normal_svd",
+    "plane_through_points",
     "pose_from_Xx",
     "predict_line_px",
     "px_to_image_mm",

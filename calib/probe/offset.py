@@ -62,7 +62,8 @@ from calib.probe.observability import (
     require_observable,
 )
 
-__all__ = ["OFFSET_NAMES", "OffsetResult", "plane_normal_svd", "solve_offset"]
+__all__ = ["OFFSET_NAMES", "OffsetResult", "plane_normal_svd", "plane_through_points",
+           "solve_offset"]
 
 OFFSET_NAMES = ("x_P_x", "x_P_y", "x_P_z")
 """Components of the offset x of T_P_I, in P (mm)."""
@@ -92,6 +93,30 @@ def plane_normal_svd(L: ArrayLike, beams: ArrayLike | None = None) -> tuple[Floa
     if beams is not None and float(np.sum(np.asarray(beams) @ n)) > 0.0:
         n = -n
     return n, sv
+
+
+def plane_through_points(observations: Sequence[LineObservation],
+                         scales: Mapping[float, Scales], O_px: ArrayLike, X: ArrayLike,
+                         x_mm: ArrayLike, *, half_length_px: float = DEFAULT_HALF_LENGTH_PX
+                         ) -> tuple[FloatArray, float]:
+    """The plane ``nᵀp = d`` (n (3,) unit in R, d mm) fitted (total least squares) through the
+    points ``R_p_i`` (eq. 10) that the calibration ``[X x]`` (X (3, 3), x_mm (3,)), O (2,) px
+    and the scales map the observations' two points to; n signed against the beams as in
+    :func:`plane_normal_svd`. The plane a given calibration (e.g. the CAD's) sees the rig in."""
+    obs = tuple(observations)
+    sc = check_scales(dict(scales), obs)
+    O_uv = check_isocenter(O_px)
+    Xa = check_X(X, "X")
+    xa = np.asarray(x_mm, dtype=np.float64)
+    if xa.shape != (3,) or not np.all(np.isfinite(xa)):
+        raise ProbeCalibrationError(f"x_mm must be 3 finite numbers, got {x_mm!r}")
+    p_R = np.concatenate([
+        (px_to_image_mm(line_points_px(o, half_length_px), O_uv, sc[o.depth_mm]) @ Xa.T + xa)
+        @ o.T_R_P[:3, :3].T + o.T_R_P[:3, 3] for o in obs])               # eq. 10
+    c = p_R.mean(axis=0)
+    beams = np.stack([o.T_R_P[:3, :3] @ Xa[:, 1] for o in obs])
+    n, _ = plane_normal_svd(p_R - c, beams)
+    return n, float(n @ c)
 
 
 def solve_offset(observations: Sequence[LineObservation], scales: Mapping[float, Scales],

@@ -117,6 +117,9 @@ class ProbeObservations(BaseModel):
     isocenter_px: Annotated[FloatList, Field(min_length=2, max_length=2)] | None = None
     """Known isocenter; else solved from two depth settings (eq. 3-4), else CAD."""
     cad: ProbeCadSettings = ProbeCadSettings()
+    """The probe's CAD: its axes give X_0 (eq. 9's start), the axes and ``offset_mm`` the
+    T_P_I = [X_0 x_0] the joint refinement also starts from (calib.probe.pipeline) and the
+    gates compare with; its isocenter is used with one depth setting."""
     flange_T: (
         Annotated[
             list[Annotated[FloatList, Field(min_length=4, max_length=4)]],
@@ -326,7 +329,8 @@ class ProbeCalibrationJob:
             )
         try:
             cal = calibrate_probe(
-                obs, scales, T_cad[:3, :3], None if second is not None else cad.isocenter_px
+                obs, scales, T_cad[:3, :3], None if second is not None else cad.isocenter_px,
+                x0_mm=T_cad[:3, 3],
             )
         except UnobservableError as exc:
             raise InvalidArgumentError(
@@ -458,8 +462,11 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
         if doc.isocenter_px is not None
         else (None if two_depths else list(doc.cad.isocenter_px))
     )
+    T_cad = cad_T_P_I(doc.cad)
     try:
-        cal = calibrate_probe(obs, scales, cad_T_P_I(doc.cad)[:3, :3], O_px)
+        # the CAD's T_P_I = [X_0 x_0]: X_0 starts eq. 9, and the whole of it (cad.offset_mm
+        # too) is the joint refinement's second start (calib.probe.pipeline)
+        cal = calibrate_probe(obs, scales, T_cad[:3, :3], O_px, x0_mm=T_cad[:3, 3])
     except UnobservableError as exc:
         raise InvalidArgumentError(
             f"the observations leave {', '.join(exc.parameters)} unobservable",
@@ -468,7 +475,7 @@ def solve_observations(doc: ProbeObservations, base_dir: Any = None) -> dict[str
     except ProbeCalibrationError as exc:
         raise InvalidArgumentError(f"calibration failed: {exc}") from None
     # the default bounds (an OBS.json carries its CAD, not a site's configuration)
-    report = probe_gates(cal, obs, len(poses), cad_T_P_I(doc.cad), doc.cad.isocenter_px,
+    report = probe_gates(cal, obs, len(poses), T_cad, doc.cad.isocenter_px,
                          {D: in_medium(nominal_scales(doc.cad, D), k_depth) for D in scales},
                          ProbeBounds())
     return {
