@@ -1,4 +1,4 @@
-"""Defects of the probe calibration (issue 16, item 5), each against ground truth.
+"""Three defects of the probe calibration (issue 16, item 5), each against ground truth.
 
 1. Observability: column-normalising the Jacobian before its SVD turned columns of rounding
    noise into unit columns, so a pose set that determines nothing (translations along the
@@ -6,6 +6,8 @@
    compared with its parameter's physical scale first (``calib.probe.observability``).
 2. The CAD offset (``cad.offset_mm`` of OBS.json) was never used by the solve: now the CAD's
    ``T_P_I = [X_0 x_0]`` is the joint refinement's second start (``calib.probe.pipeline``).
+3. No held-out error: now cross-validation over the poses (``calib.probe.heldout``) gives the
+   error of the lines of poses kept out of the fit, in mm, in the result, CAL.json and the CLI.
 
 The rig, the truth and the noise model are those of tests/test_calib_probe.py: ``noisy`` moves
 each line by 0.06 px along its normal and turns it by 0.035° (RMS), the simulator detector's
@@ -13,6 +15,9 @@ measured noise.
 """
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +32,7 @@ from calib.probe import (
 )
 from calib.probe.model import line_direction_mm, pose_groups, so3_exp
 from calib.probe.observability import DEFAULT_MIN_EXCITATION, DEFAULT_MIN_RELATIVE_SV
+from calib.probe.refine import PlaneModel
 from calib.transforms import pose_difference
 from daemon.config import ProbeCadSettings
 from daemon.guidance.probe_job import (
@@ -35,8 +41,11 @@ from daemon.guidance.probe_job import (
     observations_document,
     solve_observations,
 )
+from simulators.ultrasound import make_pose
 from tests.test_calib_probe import (
+    D_R,
     KIN,
+    N_R,
     SCALES,
     T_CAD,
     TRUST_O,
@@ -49,6 +58,14 @@ from tests.test_calib_probe import (
 )
 
 ROT = ("rot_x_I", "rot_y_I", "rot_z_I")
+
+
+def truth_residuals(obs: list[LineObservation]) -> np.ndarray:
+    """(n_obs, 2) point-to-plane distances (mm) of the observations' two points under the TRUE
+    calibration and plane: the detection noise itself, projected as the residuals are."""
+    m = PlaneModel.build(obs, TRUTH.T_P_I[:3, :3], N_R, np.asarray(TRUTH.isocenter_px),
+                         SCALES, False, False, 150.0)
+    return m.residuals(m.seed(TRUTH.T_P_I[:3, 3], D_R)).reshape(-1, 2)
 
 
 # -- 1. observability ----------------------------------------------------------------------
@@ -123,7 +140,8 @@ def test_the_planned_pose_sets_stay_observable_with_margin(seed: int) -> None:
     assert pl.observability.excitation is not None
     assert pl.observability.excitation.min() > 100 * DEFAULT_MIN_EXCITATION
     obs = [exact_obs(T, D) for T, ds in zip(pl.T_R_P, pl.depths_mm, strict=True) for D in ds]
-    cal = calibrate_probe(noisy(obs, np.random.default_rng(seed)), SCALES, X0_CAD)
+    cal = calibrate_probe(noisy(obs, np.random.default_rng(seed)), SCALES, X0_CAD,
+                          validation_folds=0)
     assert cal.observability.observable and not cal.observability.unexcited
     dt, da = pose_difference(cal.T_P_I, TRUTH.T_P_I)
     assert dt < 0.4 and np.degrees(da) < 0.25
@@ -154,10 +172,10 @@ def test_the_cad_offset_start_recovers_what_the_sequential_start_flips() -> None
     truth (0.07 mm, 0.05°; the clean fit's tolerance 0.3 mm / 0.15°) and the four echoes are
     the outliers."""
     obs = _with_wrong_echoes()
-    seq_only = calibrate_probe(obs, SCALES, X0_CAD)
+    seq_only = calibrate_probe(obs, SCALES, X0_CAD, validation_folds=0)
     dt, da = pose_difference(seq_only.T_P_I, TRUTH.T_P_I)
     assert dt > 20.0 and np.degrees(da) > 90.0  # what the defect left
-    cal = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3])
+    cal = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3], validation_folds=0)
     dt, da = pose_difference(cal.T_P_I, TRUTH.T_P_I)
     assert dt < 0.3 and np.degrees(da) < 0.15
     assert set(cal.outliers) == set(_WRONG)
@@ -172,8 +190,9 @@ def test_a_clean_fit_keeps_the_sequential_start() -> None:
     """Both starts converge to one minimum on clean data: the sequential result is reported
     and the CAD's start does not move it."""
     obs = noisy(planned_obs(2), np.random.default_rng(2))
-    a = calibrate_probe(obs, SCALES, X0_CAD)
-    b = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3] + [1.5, -2.0, 3.0])
+    a = calibrate_probe(obs, SCALES, X0_CAD, validation_folds=0)
+    b = calibrate_probe(obs, SCALES, X0_CAD, x0_mm=T_CAD[:3, 3] + [1.5, -2.0, 3.0],
+                        validation_folds=0)
     assert b.start == "sequential" and len(b.starts) == 2
     dt, da = pose_difference(a.T_P_I, b.T_P_I)
     assert dt < 1e-9 and da < 1e-11
@@ -197,3 +216,81 @@ def test_obs_json_cad_offset_is_used_by_the_offline_solve() -> None:
         assert cal["refinement_start"] == "cad"
         dt, da = pose_difference(np.asarray(cal["T_P_I"]), TRUTH.T_P_I)
         assert dt < 0.3 and np.degrees(da) < 0.15
+
+
+# -- 3. held-out error -----------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_held_out_error_is_the_noise_level(seed: int) -> None:
+    """On simulated lines with known noise, σ = the RMS of the residuals at the TRUE parameters
+    (~0.011 mm): the held-out RMS is within [0.9, 1.6] σ (theory for m = 56 points, p = 11
+    parameters: ≈ σ √(1 + p/m) ≈ 1.1 σ, and ±11 % sampling scatter; measured 1.04-1.39 over 20
+    seeds) and above the fit's residual RMS (≈ σ √(1 - p/m), measured 0.72-0.94 σ)."""
+    obs = noisy(planned_obs(1 + seed % 3), np.random.default_rng(500 + seed))
+    sigma = float(np.sqrt(np.mean(truth_residuals(obs) ** 2)))
+    cal = calibrate_probe(obs, SCALES, X0_CAD)
+    v = cal.validation
+    assert v is not None
+    assert v.scheme == "k-fold" and v.n_folds == 8 and v.n_poses == 24
+    assert v.n_points == 2 * len(obs) and not v.failed_folds
+    assert 0.9 * sigma <= v.rms_mm <= 1.6 * sigma, (v.rms_mm, sigma)
+    assert cal.residual_rms_mm < v.rms_mm
+    assert v.mean_abs_mm <= v.rms_mm <= v.max_abs_mm < 6.0 * sigma
+
+
+def test_leave_one_pose_out() -> None:
+    obs = noisy(planned_obs(1), np.random.default_rng(9))
+    sigma = float(np.sqrt(np.mean(truth_residuals(obs) ** 2)))
+    cal = calibrate_probe(obs, SCALES, X0_CAD, validation_folds=24)
+    v = cal.validation
+    assert v is not None and v.scheme == "leave-one-pose-out" and v.n_folds == 24
+    assert 0.9 * sigma <= v.rms_mm <= 1.6 * sigma
+
+
+def test_held_out_error_grows_when_one_pose_is_corrupted() -> None:
+    """Pose 12's T_R_P off by 1° about x_P (a joint misread): under the truth its two points lie
+    0.09 and 0.30 mm off the plane. The robust fit rejects it (the fit RMS does not move); the
+    held-out error of that pose is its true error (within 0.01 mm + 5 %), the largest of all,
+    and the held-out RMS / max grow ~3x / ~9x; the kept lines' RMS stays at the noise."""
+    obs = noisy(planned_obs(1), np.random.default_rng(7))
+    k = 12
+    o = obs[k]
+    T_bad = o.T_R_P @ make_pose(so3_exp(np.deg2rad(1.0) * np.array([1.0, 0.0, 0.0])),
+                                (0.0, 0.0, 0.0))
+    bad = list(obs)
+    bad[k] = LineObservation(T_bad, o.point_px, o.direction_px, o.depth_mm)
+    true_err = truth_residuals(bad)[k]
+    assert 0.25 < np.max(np.abs(true_err)) < 0.35
+    clean = calibrate_probe(obs, SCALES, X0_CAD)
+    cal = calibrate_probe(bad, SCALES, X0_CAD)
+    v0, v = clean.validation, cal.validation
+    assert v0 is not None and v is not None
+    assert cal.outliers == (k,)
+    assert np.allclose(v.errors_mm[k], true_err, atol=0.01, rtol=0.05)
+    assert int(np.argmax(v.per_observation_rms_mm)) == k
+    assert v.rms_mm > 2.0 * v0.rms_mm
+    assert v.max_abs_mm > 5.0 * v0.max_abs_mm
+    assert v.inlier_rms_mm < 1.2 * v0.rms_mm
+    assert cal.residual_rms_mm < 1.1 * clean.residual_rms_mm
+
+
+def test_held_out_error_in_cal_json_and_the_cli(tmp_path: Path) -> None:
+    """The job's / offline result dict carries it (mm, JSON-native) and `trusbot calib probe`
+    prints it."""
+    from typer.testing import CliRunner
+
+    from client.cli import app
+
+    obs = noisy(planned_obs(1), np.random.default_rng(3))
+    doc = _obs_json(obs, (10.0, 0.0, 30.0))
+    cal = solve_observations(doc)
+    val = json.loads(json.dumps(cal, allow_nan=False))["validation"]
+    assert val["scheme"] == "k-fold" and val["n_folds"] == 8
+    assert 0.0 < val["mean_abs_mm"] <= val["rms_mm"] <= val["max_abs_mm"] < 0.1
+    assert len(val["per_observation_rms_mm"]) == len(obs)
+    path = tmp_path / "OBS.json"
+    path.write_text(doc.model_dump_json())
+    res = CliRunner().invoke(app, ["calib", "probe", str(path), "--out",
+                                   str(tmp_path / "CAL.json")])
+    assert res.exit_code == 0, res.output
+    text = " ".join(res.output.split())
+    assert "held-out error" in text and f"{val['rms_mm']:.4f} mm" in text, text

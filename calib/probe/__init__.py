@@ -2,10 +2,12 @@
 
 One module per algorithm: ``scale`` (S, II-C), ``isocenter`` (O, eq. 3-4), ``orientation``
 (X, eq. 6-9), ``offset`` (n and x, eq. 10-12), ``refine`` (joint robust refinement and
-covariance), ``observability`` (Jacobian verdict: excitation and SVD), ``planner`` (poses),
-``pipeline`` (all of it, the frozen result with ``to_dict``); ``model`` holds the shared types.
+covariance), ``observability`` (Jacobian verdict: excitation and SVD), ``heldout`` (held-out
+error by cross-validation over poses), ``planner`` (poses), ``pipeline`` (all of it, the
+frozen result with ``to_dict``); ``model`` holds the shared types.
 """
 
+from calib.probe.heldout import HeldOutErrors, held_out_errors
 from calib.probe.isocenter import IsocenterResult, depth_pairs, isocenter_from_depths
 from calib.probe.model import (
     LineObservation,
@@ -42,6 +44,7 @@ from calib.probe.refine import RefinementResult, refine_jointly
 from calib.probe.scale import scales_from_known_lengths, scales_from_scale_bars
 
 __all__ = [
+    "HeldOutErrors",
     "IsocenterResult",
     "LineObservation",
     "Observability",
@@ -60,6 +63,7 @@ __all__ = [
     "calibrate_sequential",
     "coplanarity_system",
     "depth_pairs",
+    "held_out_errors",
     "incidence_rad",
     "isocenter_from_depths",
     "line_direction_mm",

@@ -3,7 +3,8 @@
 Order (Kim et al. 2013): scales S (II-C, given: scale bars or a phantom, ``calib.probe.scale``)
 → isocenter O from the poses seen at two depth settings (eq. 3-4) → orientation X from the
 CAD guess X_0 (eq. 6-9) → plane normal n and offset x (eq. 10-12) → joint refinement of every
-parameter (``calib.probe.refine``) with its covariance and observability verdict.
+parameter (``calib.probe.refine``) with its covariance and observability verdict → held-out
+error by cross-validation over the poses (``calib.probe.heldout``).
 
 Starts of the joint refinement: the sequential result, and, when the CAD's offset ``x_0`` is
 given, also the CAD's ``T_P_I = [X_0 x_0]`` (with the plane through the points it maps,
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from calib.probe.heldout import HeldOutErrors, held_out_errors
 from calib.probe.isocenter import IsocenterResult, depth_pairs, isocenter_from_depths
 from calib.probe.model import (
     DEFAULT_HALF_LENGTH_PX,
@@ -161,6 +163,8 @@ class ProbeCalibration:
     iterations: {"orientation": eq. 9 iterations, "refine": function evaluations of the
     refinement kept};
     sequential: the paper's sequential result (the refinement's first start);
+    validation: the held-out error (mm) of cross-validation over the poses
+    (``calib.probe.heldout``), or None when not asked for;
     starts: the refinement's starts (the sequential result; the CAD's T_P_I when its offset
     was given) and where each led; start: the name of the one whose solution this is.
     """
@@ -179,6 +183,7 @@ class ProbeCalibration:
     observability: Observability
     iterations: dict[str, int]
     sequential: SequentialCalibration
+    validation: HeldOutErrors | None = None
     starts: tuple[RefinementStart, ...] = ()
     start: str = "sequential"
 
@@ -221,6 +226,7 @@ class ProbeCalibration:
             "iterations": dict(self.iterations),
             "sequential": {"T_P_I": seq.T_P_I.tolist(), "isocenter_px": seq.O_px.tolist(),
                            "plane_R": {"normal": seq.n_R.tolist(), "d_mm": seq.d_mm}},
+            "validation": None if self.validation is None else self.validation.to_dict(),
             "refinement_start": self.start,
             "refinement_starts": [s.to_dict() for s in self.starts],
         }
@@ -242,13 +248,16 @@ def calibrate_probe(observations: Sequence[LineObservation], scales: Mapping[flo
                     x0_mm: ArrayLike | None = None,
                     refine_scales: bool = False, refine_isocenter: bool | None = None,
                     loss: str = "soft_l1", half_length_px: float = DEFAULT_HALF_LENGTH_PX,
-                    min_relative_sv: float = DEFAULT_MIN_RELATIVE_SV) -> ProbeCalibration:
-    """Sequential calibration (II-C..E) then the joint robust refinement.
+                    min_relative_sv: float = DEFAULT_MIN_RELATIVE_SV,
+                    validation_folds: int | None = None) -> ProbeCalibration:
+    """Sequential calibration (II-C..E), the joint robust refinement, its held-out error.
 
     See :func:`calibrate_sequential` and :func:`calib.probe.refine.refine_jointly` for the
     arguments. x0_mm: the CAD's offset ``x_0`` (3,) mm of ``T_P_I`` (with X0 the CAD's
     ``[X_0 x_0]``), the refinement's second start (module docstring); None: the sequential
-    start alone. Raises UnobservableError naming the parameter when the pose set leaves one free,
+    start alone. validation_folds: folds of the cross-validation over poses
+    (:func:`calib.probe.heldout.held_out_errors`: None its default, k ≥ 2 k folds, 0 none).
+    Raises UnobservableError naming the parameter when the pose set leaves one free,
     ProbeCalibrationError for invalid input.
     """
     x0 = None
@@ -256,6 +265,9 @@ def calibrate_probe(observations: Sequence[LineObservation], scales: Mapping[flo
         x0 = np.array(x0_mm, dtype=np.float64)
         if x0.shape != (3,) or not np.all(np.isfinite(x0)):
             raise ProbeCalibrationError(f"x0_mm must be 3 finite numbers, got {x0_mm!r}")
+    if validation_folds is not None and validation_folds != 0 and validation_folds < 2:
+        raise ProbeCalibrationError(
+            f"validation_folds must be None, 0 or at least 2, got {validation_folds!r}")
     seq = calibrate_sequential(observations, scales, X0, O_px, half_length_px=half_length_px,
                                min_relative_sv=min_relative_sv)
     obs = tuple(observations)
@@ -293,8 +305,13 @@ def calibrate_probe(observations: Sequence[LineObservation], scales: Mapping[flo
         raise ProbeCalibrationError("joint refinement: no inlier residuals")
     rms = float(np.sqrt(np.mean(ref.residuals_mm[ref.inliers] ** 2)))
     outliers = tuple(int(k) for k in np.flatnonzero(bad))
+    validation = None
+    if validation_folds != 0:
+        validation = held_out_errors(obs, ref.X, ref.x_mm, ref.n_R, ref.d_mm, ref.O_px,
+                                     ref.scales, folds=validation_folds, outliers=outliers,
+                                     **options)
     return ProbeCalibration(
         pose_from_Xx(ref.X, ref.x_mm), ref.scales, ref.O_px, ref.n_R, ref.d_mm, rms, per_obs,
         outliers, ref.names, ref.covariance, _std_devs(ref.names, ref.covariance),
         ref.observability, {"orientation": seq.orientation.iterations, "refine": ref.iterations},
-        seq, tuple(starts), start)
+        seq, validation, tuple(starts), start)
