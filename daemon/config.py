@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from drivers.eds import TRUSBOT_DRIVE_EDS
 from protocol.zenoh_config import ZenohSettings
 
 CAN_INTERFACES = (
@@ -99,7 +100,12 @@ class _JointBase(Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")]
     node_id: Annotated[int, Field(ge=1, le=127)]
     transport: Literal["can", "serial"] = "can"
+    """How the drive is reached: a name of ``drivers.transports.TRANSPORTS``."""
     serial_port: str | None = None
+    eds: Path = TRUSBOT_DRIVE_EDS
+    """The drive's object dictionary (its vendor's EDS/DCF file); default: the simulated
+    drive's, ``drivers/eds/trusbot_drive.eds``. A relative path is taken from the working
+    directory."""
     counts_per_rev: Annotated[int, Field(gt=0, le=1 << 24)] = 4096
     """Encoder counts per motor revolution (after quadrature)."""
     gear_ratio: Annotated[float, Field(gt=0.0, le=10_000.0)] = 100.0
@@ -123,6 +129,9 @@ class _JointBase(Strict):
             )
         if self.transport == "serial" and not self.serial_port:
             raise ValueError(f"joint {self.name}: transport 'serial' needs serial_port")
+        if not self.eds.is_file():
+            raise ValueError(f"joint {self.name}: eds {str(self.eds)!r} is not a readable file "
+                             "(the drive's EDS/DCF object dictionary)")
         return self
 
     # Display-unit accessors, overridden by the concrete kinds.

@@ -31,10 +31,12 @@ import canopen
 from drivers.cia402 import decode_state
 from drivers.drive_api import (
     Cia402DriveBase,
+    DriveContext,
     DriveLimits,
     DriveSetup,
     EmcyHandler,
     Feedback,
+    JointDrive,
 )
 from drivers.errors import (
     DriverError,
@@ -43,7 +45,7 @@ from drivers.errors import (
     DriverTimeoutError,
 )
 
-__all__ = ["Cia402Drive", "DriveLimits", "DriveSetup", "Feedback"]
+__all__ = ["Cia402Drive", "DriveLimits", "DriveSetup", "Feedback", "open_can_drive"]
 
 log = logging.getLogger(__name__)
 
@@ -265,3 +267,9 @@ class Cia402Drive(Cia402DriveBase):
         ):
             with contextlib.suppress(KeyError, ValueError):
                 self.network.unsubscribe(cob + self.node_id, cb)
+
+
+def open_can_drive(joint: JointDrive, ctx: DriveContext) -> Cia402Drive:
+    """The ``can`` transport (``drivers.transports``): the joint's drive on ``ctx.network``."""
+    return Cia402Drive(ctx.network, joint.node_id, joint.eds, joint.name, on_emcy=ctx.on_emcy,
+                       sdo_timeout_s=ctx.request_timeout_s)

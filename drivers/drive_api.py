@@ -28,7 +28,8 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 from drivers.cia402 import (
     CW_NEW_SETPOINT,
@@ -121,6 +122,31 @@ class DriveSetup:
 
 
 EmcyHandler = Callable[["Drive", int, int], None]
+
+
+@dataclass(frozen=True)
+class DriveContext:
+    """What a joint's drive gets from the robot service, whatever its transport
+    (``drivers.transports``): the CAN network (for ``can``), the EMCY and error callbacks,
+    the control period and the request timeout (s)."""
+
+    network: Any
+    on_emcy: EmcyHandler | None
+    on_error: Callable[[str, BaseException], None] | None
+    """``on_error(where, exc)``: a library thread of the drive failed."""
+    poll_period_s: float
+    request_timeout_s: float
+
+
+@dataclass(frozen=True)
+class JointDrive:
+    """Which drive a joint has: its node id, its object dictionary, its name and, for a
+    serial drive, its port."""
+
+    node_id: int
+    eds: Path
+    name: str
+    serial_port: str | None = None
 """Called with (drive, EMCY error code, error register) from a receive/poller thread."""
 
 

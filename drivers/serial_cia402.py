@@ -60,7 +60,14 @@ from drivers.cia402 import (
     State,
     decode_state,
 )
-from drivers.drive_api import Cia402DriveBase, DriveSetup, EmcyHandler, Feedback
+from drivers.drive_api import (
+    Cia402DriveBase,
+    DriveContext,
+    DriveSetup,
+    EmcyHandler,
+    Feedback,
+    JointDrive,
+)
 from drivers.errors import DriverError, DriverInitError
 from drivers.serial import ObjectAccess, open_object_access
 
@@ -373,3 +380,13 @@ def _object_types(eds: Path) -> dict[tuple[int, int], tuple[int, bool]]:
             if size in (1, 2, 4):
                 out[(var.index, var.subindex)] = (size, var.data_type in od_mod.SIGNED_TYPES)
     return out
+
+
+def open_serial_drive(joint: JointDrive, ctx: DriveContext) -> SerialCia402Drive:
+    """The ``serial`` transport (``drivers.transports``): the joint's drive on its port."""
+    if joint.serial_port is None:
+        raise ValueError(f"joint {joint.name}: transport 'serial' needs serial_port")
+    return SerialCia402Drive(joint.serial_port, joint.node_id, joint.eds, joint.name,
+                             on_emcy=ctx.on_emcy, on_error=ctx.on_error,
+                             poll_period_s=ctx.poll_period_s,
+                             request_timeout_s=ctx.request_timeout_s)

@@ -48,10 +48,10 @@ from daemon.robot.trajectory import JointTrajectory
 from drivers.axis import Axis
 from drivers.can_bus import SupervisedNetwork, open_network
 from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
-from drivers.drive import Cia402Drive, DriveLimits, DriveSetup
-from drivers.drive_api import Drive
+from drivers.drive import DriveLimits, DriveSetup
+from drivers.drive_api import Drive, DriveContext, JointDrive
 from drivers.errors import DriverError, LimitMismatchError
-from drivers.serial_cia402 import SerialCia402Drive
+from drivers.transports import open_drive
 from protocol.errors import (
     BusyError,
     FaultError,
@@ -79,7 +79,6 @@ Accept = Callable[[RobotState, int, float], None]
 """``accept(state, move_id, duration_s)``: called with the lock held once a motion is installed
 but before the loop can advance it; raising cancels the motion (nothing sent, nothing latched)."""
 
-EDS_PATH = Path(__file__).resolve().parents[2] / "simulators" / "cia402" / "trusbot_drive.eds"
 SYNC_COB_ID = 0x080
 HEARTBEAT_LOSS_PERIODS = 3
 DRIVE_V_MARGIN = 1.25  # drive-side 0x607F over the joint velocity limit
@@ -125,7 +124,7 @@ class RobotController:
         self,
         config: RobotConfig,
         events: EventSink,
-        eds: Path = EDS_PATH,
+        eds: Path | None = None,
         network: SupervisedNetwork | None = None,
     ) -> None:
         self.config = config
@@ -157,28 +156,19 @@ class RobotController:
             config.can.interface, config.can.channel, config.can.bitrate, self._library_error
         )
         self.axes: list[Axis] = []
+        ctx = DriveContext(
+            network=self.network,
+            on_emcy=self._on_emcy,
+            on_error=self._library_error,
+            poll_period_s=self._period,
+            request_timeout_s=config.can.sdo_timeout_s,
+        )
         for j in config.joints:
-            drive: Drive
-            if j.transport == "serial":  # the same CiA 402 logic over EPOS4 serial objects
-                drive = SerialCia402Drive(
-                    str(j.serial_port),
-                    j.node_id,
-                    eds,
-                    j.name,
-                    on_emcy=self._on_emcy,
-                    on_error=self._library_error,
-                    poll_period_s=self._period,
-                    request_timeout_s=config.can.sdo_timeout_s,
-                )
-            else:
-                drive = Cia402Drive(
-                    self.network,
-                    j.node_id,
-                    eds,
-                    j.name,
-                    on_emcy=self._on_emcy,
-                    sdo_timeout_s=config.can.sdo_timeout_s,
-                )
+            drive = open_drive(
+                j.transport,
+                JointDrive(j.node_id, eds if eds is not None else j.eds, j.name, j.serial_port),
+                ctx,
+            )
             self.axes.append(
                 Axis(
                     name=j.name,

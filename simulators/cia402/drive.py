@@ -41,6 +41,7 @@ from canopen import objectdictionary as od_mod
 from canopen.nmt import NmtSlave
 from canopen.sdo import SdoAbortedError
 
+from drivers.eds import TRUSBOT_DRIVE_EDS
 from simulators.cia402 import motion
 from simulators.cia402.statemachine import (
     CW_CHANGE_IMMEDIATELY,
@@ -65,7 +66,7 @@ from simulators.cia402.statemachine import (
 logger = logging.getLogger(__name__)
 
 #: The object dictionary shared by this simulator and the master (``RemoteNode``).
-EDS_PATH: Final = Path(__file__).with_name("trusbot_drive.eds")
+EDS_PATH: Final = TRUSBOT_DRIVE_EDS
 
 MODE_PP: Final = 1
 MODE_HM: Final = 6

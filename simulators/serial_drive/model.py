@@ -4,7 +4,7 @@ Pure (no I/O, no threads): the pty server calls :meth:`SerialDriveModel.read`,
 :meth:`~SerialDriveModel.write` and :meth:`~SerialDriveModel.tick` with its clock.
 
 * Objects, data types, access rights, limits and defaults come from the shared EDS
-  (``simulators/cia402/trusbot_drive.eds``, loaded with ``canopen.import_od``), the same file
+  (``drivers/eds/trusbot_drive.eds``, loaded with ``canopen.import_od``), the same file
   the CAN simulator and the master's RemoteNode use.
 * Device control is the CiA 402 state machine of :mod:`simulators.cia402.statemachine`
   (controlword decoding, transition table, statusword patterns); trajectories and the motor
@@ -29,6 +29,7 @@ from typing import Final
 import canopen
 from canopen import objectdictionary as od_mod
 
+from drivers.eds import TRUSBOT_DRIVE_EDS
 from drivers.serial.errors import (
     ABORT_OBJECT_MISSING,
     ABORT_READ_ONLY,
@@ -60,7 +61,7 @@ from simulators.cia402.statemachine import (
 )
 
 #: The object dictionary shared with the CAN simulator and the master.
-EDS_PATH: Final = Path(__file__).resolve().parent.parent / "cia402" / "trusbot_drive.eds"
+EDS_PATH: Final = TRUSBOT_DRIVE_EDS
 
 MODE_PP: Final = 1
 MODE_HM: Final = 6
