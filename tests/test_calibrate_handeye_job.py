@@ -342,9 +342,13 @@ def test_cancel_stops_the_job_and_the_robot(rig: Arm6Rig) -> None:
     wait_for(lambda: _job(rig, job_id).progress.stage == "acquire", timeout_s=20.0,
              what="acquisition")
     wait_for(lambda: rig.robot.state().mode is RobotMode.MOVING, timeout_s=10.0, what="motion")
-    call(rig.session, K.guidance_cmd("cancel", ME), JobRequest(job_id=job_id), JobReply, 5.0)
+    # the job is the CLI's: cancelled by its starter (another client, ws1 here, is refused
+    # while the CLI commands the robot: test_scan_target_jobs)
+    call(rig.session, K.guidance_cmd("cancel", CLI_ID), JobRequest(job_id=job_id), JobReply,
+         5.0)
     assert rig.robot.state().mode is RobotMode.STOPPED  # stopped before the reply
     st = _wait_job(rig, job_id, 10.0)
     assert st.progress.state is JobState.CANCELLED
+    assert st.progress.message == f"cancelled by {CLI_ID}"
     assert rig.guidance.store.list("handeye") == before  # nothing half-done was stored
     cli_robot.clear_fault()  # leave the rig usable
