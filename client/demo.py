@@ -16,6 +16,7 @@ import math
 import time
 from typing import Any
 
+from client.printers import print_probe_calibration, print_state
 from client.printing import console
 from daemon.config import RobotConfig
 from protocol.client import RobotClient, call
@@ -72,8 +73,6 @@ def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
 
 
 def _calibrate_probe(session: Any, keys: Keys) -> None:
-    from client.cli import print_probe_calibration
-
     res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client=DEMO_ID, n_poses=16))
     print_probe_calibration(res["calibration"], res["calibration_id"])
 
@@ -158,8 +157,6 @@ def _trus(session: Any, keys: Keys, c: RobotClient) -> None:
 
 
 def run_demo(config: RobotConfig) -> int:
-    from client.cli import print_state
-
     settings = ZenohSettings(
         mode="peer", connect=list(config.zenoh.listen) + list(config.guidance.zenoh.listen)
     )

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import zenoh
 
+from daemon.security.check import check_secure
 from protocol.zenoh_config import (
     ZENOH_CONFIG_ENV,
     ZenohSettings,
     file_endpoints,
-    open_session,
     with_env_file,
+    zenoh_config,
 )
 
 _TCP = re.compile(r"^(?:tcp|tls|ws)/(?:\[(?P<v6>[^\]]+)\]|(?P<host>[^:/]+)):(?P<port>\d+)")
@@ -105,7 +106,9 @@ def open_service_session(settings: ZenohSettings, service: str) -> zenoh.Session
                  resolved.connect or "(the file's)")
         settings = resolved
     try:
-        return open_session(settings, check=service)
+        conf = zenoh_config(settings)
+        check_secure(conf, insecure=settings.allow_insecure, what=service)
+        return zenoh.open(conf)
     except zenoh.ZError as exc:
         if "already in use" not in str(exc):
             raise

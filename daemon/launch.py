@@ -23,7 +23,9 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
+from multiprocessing.process import BaseProcess
 
 from daemon.config import RobotConfig
 from daemon.endpoints import EndpointTakenError, describe_holder
@@ -189,10 +191,22 @@ class _Up:
         self.wake.set()
 
 
-def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
-                 guidance: bool = True, verbose: bool = False) -> int:
+Extra = Callable[[ExitStack, RobotConfig, Supervisor, dict[str, BaseProcess]], object]
+"""What ``up`` starts once both services are up (the workstation, from the command line's
+layer): ``extra(stack, config, supervisor, children)``; a process it starts goes into
+``children`` (stopped on the way out) and is watched by ``supervisor``."""
+
+Session = Callable[[RobotConfig], int]
+"""A session run against the services once they are up (the demo); ``up`` then ends with its
+exit code."""
+
+
+def run_services(config: RobotConfig, sim: bool, demo: Session | None = None,
+                 robot: bool = True, guidance: bool = True, verbose: bool = False,
+                 extras: Sequence[Extra] = ()) -> int:
     """Run until a signal (or, with ``demo``, until the demo ends). Returns an exit code:
-    :data:`~daemon.supervise.CHILD_DIED_EXIT` when a child process died.
+    :data:`~daemon.supervise.CHILD_DIED_EXIT` when a child process died. ``extras`` (the
+    workstation) and ``demo`` come from the caller: the services never import their clients.
 
     With both services the guidance service runs in a process of its own, as the paper runs
     image guidance on its own computer: its image processing can never stall the control loop
@@ -249,14 +263,10 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
             log.info("%s up in process %s (instance %s)", GUIDANCE, child.pid, instance)
 
         start_guidance_child()
-        if sim and not demo:  # the browser workstation, own process
-            from workstation.launch import start_workstation
-
-            start_workstation(stack, config, supervisor=up.supervisor, children=children)
-        if demo:
-            from client.demo import run_demo
-
-            code = run_demo(config)
+        for extra in extras:
+            extra(stack, config, up.supervisor, children)
+        if demo is not None:
+            code = demo(config)
             return CHILD_DIED_EXIT if up.supervisor.deaths else code
         log.info("running; Ctrl-C to stop")
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -283,5 +293,5 @@ def run_services(config: RobotConfig, sim: bool, demo: bool, robot: bool = True,
                 start_guidance_child()
 
 
-def run_robot(config: RobotConfig, sim: bool, demo: bool) -> int:
-    return run_services(config, sim, demo, robot=True, guidance=False)
+def run_robot(config: RobotConfig, sim: bool) -> int:
+    return run_services(config, sim, robot=True, guidance=False)

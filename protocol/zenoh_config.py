@@ -125,15 +125,8 @@ def session_user(settings: ZenohSettings) -> str | None:
     return user if isinstance(user, str) and user else None
 
 
-def open_session(settings: ZenohSettings, check: str | None = None) -> zenoh.Session:
+def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a session; callers must use it as a context manager (``with open_session(s) as z``).
-
-    ``check`` names a service: its configuration is refused when it is reachable beyond this
-    host unprotected (``daemon.security.check_secure``) unless ``allow_insecure``.
-    """
+    A service checks its configuration first (``daemon.endpoints.open_service_session``)."""
     conf = zenoh_config(settings)
-    if check is not None:
-        from daemon.security.check import check_secure
-
-        check_secure(conf, insecure=settings.allow_insecure, what=check)
     return zenoh.open(conf)

@@ -722,7 +722,7 @@ def test_up_refuses_one_identity_for_two_services(
 
     monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("robot")))
     with pytest.raises(InsecureConfigError, match=r"\[guidance.zenoh\] config_file"):
-        run_services(default_sim_config(), sim=True, demo=False)
+        run_services(default_sim_config(), sim=True)
 
 
 def test_a_late_observer_gets_the_cached_state_under_the_acl(
