@@ -255,6 +255,18 @@ def hostile(svc: Service, session: zenoh.Session, op: RobotClient, n: int,
             "still_answering": op.state().mode is RobotMode.ENABLED}
 
 
+def attacker(layout_dir: Path, robot_ep: str) -> dict[str, Any]:
+    """tests/attacker.py (zenoh only) against the secured service: cases per role, breaches
+    (goal 0) and whether its controls passed."""
+    out = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve().parents[1] / "tests" / "attacker.py"),
+         str(layout_dir), robot_ep], capture_output=True, text=True, timeout=600)
+    rep = json.loads(out.stdout)
+    return {"cases": rep["cases"], "cases_per_role": rep["cases_per_role"],
+            "breaches": len(rep["breaches"]), "breach_list": rep["breaches"],
+            "controls_ok": all(rep["controls"].values())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--child", metavar="CONFIG")
@@ -269,11 +281,11 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as d, ExitStack() as stack:
         tmp = Path(d)
+        robot_ep = f"tls/127.0.0.1:{_free_port()}"
         layout = init_security(
             tmp / "sec",
-            endpoints={"robot": f"tls/127.0.0.1:{_free_port()}",
-                       "guidance": f"tls/127.0.0.1:{_free_port()}"},
-            operators=("ws1",), observers=("viewer",),
+            endpoints={"robot": robot_ep, "guidance": f"tls/127.0.0.1:{_free_port()}"},
+            operators=("ws1", "ws2"), observers=("viewer",),
         )
         secure = Service(tmp, "bench-tls", _identity(layout, "robot"))
         stack.callback(secure.close)
@@ -293,6 +305,7 @@ def main() -> None:
             for c in (op, base):
                 _wait(lambda c=c: _alive(c), 15.0, "robot service")
             out.update(rtt(op, base, args.rtt))
+        out["attacker"] = attacker(layout.directory, robot_ep)
         op.enable()
         r = op.home()
         op.wait_motion(r.move_id, timeout_s=20.0)
