@@ -330,7 +330,8 @@ def _follow(c: RobotClient, move_id: int) -> None:
               label="stopped")
         raise typer.Exit(1)
     console.print(
-        "reached: " + "  ".join(f"{j.name} {fmt_joint(j.position, j.unit).strip()}" for j in st.joints)
+        "reached: "
+        + "  ".join(f"{j.name} {fmt_joint(j.position, j.unit).strip()}" for j in st.joints)
     )
 
 

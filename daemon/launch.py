@@ -8,15 +8,15 @@ renders what the probe sees at the drives' true positions (``sim/`` keys).
 ``trusbot up`` owns its children (daemon/supervise.py): the guidance service's process and the
 workstation's die with it, a child's death is logged with its exit status and stops the robot,
 and ``up`` then ends with exit code 3 (or restarts the child, ``[supervision] restart``). Its
-readiness check asks the guidance service for its instance id and accepts only the instance it
-started: a stale service on the same endpoint is named and refused.
+readiness check is a pipe from the child, not a zenoh query (it works whatever the zenoh
+security): the child sends its instance id once it is up and has grabbed a frame; a stale
+service on the same endpoint makes the child fail to listen, and it is named and refused.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-import multiprocessing.process
 import os
 import secrets
 import signal
@@ -25,6 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
+from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 
 from daemon.config import RobotConfig
@@ -101,8 +102,9 @@ def start_guidance(
 
 
 def _guidance_process(config_json: str, sim: bool, verbose: bool, parent_pid: int,
-                      instance: str) -> None:
-    """Entry point of the guidance service's own process (``trusbot up``)."""
+                      instance: str, ready: Connection) -> None:
+    """Entry point of the guidance service's own process (``trusbot up``): once the service
+    is up and has grabbed its first frame, it sends its instance id on ``ready``."""
     become_child(parent_pid)
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,
@@ -111,61 +113,66 @@ def _guidance_process(config_json: str, sim: bool, verbose: bool, parent_pid: in
     config = RobotConfig.model_validate_json(config_json)
     with ExitStack() as stack:
         try:
-            start_guidance(stack, config, sim, prepare_sim_probe(config) if sim else None,
-                           instance)
+            svc = start_guidance(stack, config, sim,
+                                 prepare_sim_probe(config) if sim else None, instance)
         except EndpointTakenError as exc:
             log.error("%s", exc)
             sys.exit(2)
+        frames = getattr(svc, "frames", None)
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while frames is not None and frames.latest() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if frames is None or frames.latest() is None:
+            log.error("the %s grabbed no frame within %.0f s", GUIDANCE, READY_TIMEOUT_S)
+            sys.exit(2)
+        ready.send(instance)
+        ready.close()
         run_until_signal(signal.SIGTERM)
 
 
-def _start_guidance_child(config: RobotConfig, sim: bool,
-                          verbose: bool) -> tuple[multiprocessing.process.BaseProcess, str]:
+READY_TIMEOUT_S = 60.0
+"""How long ``up`` waits for its guidance service (imports, the simulator, a first frame)."""
+
+
+def _start_guidance_child(config: RobotConfig, sim: bool, verbose: bool
+                          ) -> tuple[BaseProcess, str, Connection]:
     instance = secrets.token_hex(8)
-    child = multiprocessing.get_context("spawn").Process(
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(
         target=_guidance_process, name="trusbot-guidance",
-        args=(config.model_dump_json(), sim, verbose, os.getpid(), instance),
+        args=(config.model_dump_json(), sim, verbose, os.getpid(), instance, send),
     )
     child.start()
-    return child, instance
+    send.close()  # the child holds its end
+    return child, instance, receive
 
 
-def _wait_guidance(config: RobotConfig, instance: str,
-                   child: multiprocessing.process.BaseProcess | None = None,
-                   timeout_s: float = 60.0) -> None:
-    """Until the guidance service ``instance`` answers (it imports, builds the simulator,
-    grabs a frame). Another instance answering, or the child ending, is a ChildStartError."""
-    from protocol.client import call
-    from protocol.errors import NotFoundError, NotRunningError
-    from protocol.keys import Keys
-    from protocol.messages import EmptyRequest, FrameReply, JobRequest, JobsReply
-    from protocol.zenoh_config import ZenohSettings, open_session
-
+def _wait_guidance(config: RobotConfig, instance: str, child: BaseProcess, ready: Connection,
+                   timeout_s: float = READY_TIMEOUT_S + 30.0) -> None:
+    """Until the child guidance service says it is up (over a pipe, not over zenoh: it works
+    whatever the zenoh security, and no other process can answer for it). The child ending
+    first (a taken endpoint: it names the holder) or the timeout is a ChildStartError."""
     endpoints = list(config.guidance.zenoh.listen)
-    settings = ZenohSettings(connect=endpoints)
-    keys = Keys(config.system.name)
     deadline = time.monotonic() + timeout_s
-    with open_session(settings) as s:
-        while True:
-            if child is not None and not child.is_alive():
-                child.join(timeout=1.0)
-                raise ChildStartError(
-                    f"the {GUIDANCE} (pid {child.pid}) ended during start-up: "
-                    f"{exit_status(child.exitcode)}; {', '.join(endpoints)}: "
-                    f"{describe_holder(endpoints[0]) if endpoints else 'no endpoint'}")
-            try:
-                r = call(s, keys.guidance_cmd("jobs", "launch"), JobRequest(), JobsReply, 2.0)
-                if r.instance != instance:
-                    raise ChildStartError(
-                        f"another {GUIDANCE} (instance {r.instance}) answers on "
-                        f"{', '.join(endpoints)}, not the one started (instance {instance}): "
-                        f"{describe_holder(endpoints[0]) if endpoints else ''}")
-                call(s, keys.guidance_cmd("frame", "launch"), EmptyRequest(), FrameReply, 2.0)
-                return
-            except (NotRunningError, NotFoundError):
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.2)
+    while time.monotonic() < deadline:
+        try:
+            if ready.poll(0.2):
+                got = ready.recv()
+                if got == instance:
+                    return
+                raise ChildStartError(f"the {GUIDANCE} answered as instance {got!r}, not the "
+                                      f"one started ({instance})")
+        except EOFError:  # the child closed its end without a word: it is ending
+            child.join(timeout=5.0)
+        if not child.is_alive():
+            child.join(timeout=1.0)
+            raise ChildStartError(
+                f"the {GUIDANCE} (pid {child.pid}) ended during start-up: "
+                f"{exit_status(child.exitcode)}; {', '.join(endpoints) or 'its endpoints'}: "
+                f"{describe_holder(endpoints[0]) if endpoints else 'no endpoint'}")
+    raise ChildStartError(f"the {GUIDANCE} (pid {child.pid}) did not come up within "
+                          f"{timeout_s:.0f} s")
 
 
 class _Up:
@@ -246,7 +253,7 @@ def run_services(config: RobotConfig, sim: bool, demo: Session | None = None,
             run_until_signal()
             return 0
         up = _Up(stack, config, service)
-        children: dict[str, multiprocessing.process.BaseProcess] = {}
+        children: dict[str, BaseProcess] = {}
 
         def stop_children() -> None:
             for name, child in reversed(list(children.items())):
@@ -256,9 +263,12 @@ def run_services(config: RobotConfig, sim: bool, demo: Session | None = None,
         stack.callback(stop_children)
 
         def start_guidance_child() -> None:
-            child, instance = _start_guidance_child(config, sim, verbose)
+            child, instance, ready = _start_guidance_child(config, sim, verbose)
             children[GUIDANCE] = child
-            _wait_guidance(config, instance, child)
+            try:
+                _wait_guidance(config, instance, child, ready)
+            finally:
+                ready.close()
             up.supervisor.watch(GUIDANCE, child)
             log.info("%s up in process %s (instance %s)", GUIDANCE, child.pid, instance)
 

@@ -119,3 +119,34 @@ def test_a_service_on_a_taken_endpoint_names_the_holder() -> None:
             open_service_session(settings, "guidance service")
         assert f"tcp/127.0.0.1:{port}" in str(ei.value)
         assert f"pid {os.getpid()}" in str(ei.value), str(ei.value)
+
+
+def test_up_runs_on_the_secure_layout(tmp_path: Path) -> None:
+    """``trusbot up --sim`` with the robot's and the guidance's files of ``trusbot security
+    init`` (TLS + users + ACL): its readiness check is a pipe from the child, not a zenoh
+    session, so it comes up (it timed out after 60 s before), and an operator's identity file
+    reaches both services."""
+    from daemon.security.init import init_security
+    from protocol.keys import Keys
+    from tests.conftest import free_port
+
+    layout = init_security(
+        tmp_path / "sec",
+        endpoints={"robot": f"tls/127.0.0.1:{free_port()}",
+                   "guidance": f"tls/127.0.0.1:{free_port()}"},
+        operators=("ws1",), observers=("viewer",),
+    )
+    up = Up(tmp_path / "up", workstation=False, secure=layout.directory)
+    try:
+        up.wait_for(READY, timeout_s=180.0)
+        keys = Keys("sim")
+        with open_session(ZenohSettings(config_file=layout.config("ws1"))) as s:
+            robot = RobotClient(s, client_id="ws1", timeout_s=5.0)
+            wait_for(lambda: robot.state().mode is RobotMode.DISABLED, timeout_s=20.0,
+                     what="the robot over TLS + ACL")
+            replies = list(s.get(keys.guidance_cmd("jobs", "ws1"), payload=b"{}", timeout=5.0))
+            assert len(replies) == 1 and replies[0].ok is not None, replies
+        with open_session(ZenohSettings(config_file=layout.config("viewer"))) as s:
+            assert list(s.get(keys.robot_cmd("state", "viewer"), timeout=1.0)) == []
+    finally:
+        up.close()

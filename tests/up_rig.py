@@ -50,10 +50,23 @@ def descendants(pid: int) -> set[int]:
     return out
 
 
-def write_config(folder: Path, restart: bool = False,
-                 guidance_port: int | None = None) -> tuple[Path, int, int]:
+def write_config(folder: Path, restart: bool = False, guidance_port: int | None = None,
+                 secure: Path | None = None) -> tuple[Path, int, int]:
     """sim.toml on free ports (robot, guidance: ``guidance_port`` if given); relative paths
-    land in ``folder``."""
+    land in ``folder``. ``secure``: a ``trusbot security init`` folder whose robot and
+    guidance files the services use (TLS on the ports those files name)."""
+    if secure is not None:
+        robot_file, guidance_file = secure / "robot" / "zenoh.json5", secure / "guidance" / \
+            "zenoh.json5"
+        text = default_sim_text()
+        for section, f in (("[zenoh]\n", robot_file), ("[guidance.zenoh]\n", guidance_file)):
+            text = text.replace(section, f'{section}config_file = "{f}"\n', 1)
+        # the files' endpoints stand: drop the plain ones of sim.toml
+        text = "\n".join(ln for ln in text.splitlines()
+                         if not ln.startswith(("listen = [\"tcp/", "connect = [\"tcp/")))
+        path = folder / "sim.toml"
+        path.write_text(text + "\n")
+        return path, 0, 0
     robot, guidance = free_port(), guidance_port or free_port()
     text = (default_sim_text()
             .replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{robot}")
@@ -70,11 +83,12 @@ class Up:
     blocks until a log line contains it."""
 
     def __init__(self, folder: Path, *args: str, restart: bool = False,
-                 workstation: bool = True, guidance_port: int | None = None) -> None:
+                 workstation: bool = True, guidance_port: int | None = None,
+                 secure: Path | None = None) -> None:
         self.folder = folder
         folder.mkdir(parents=True, exist_ok=True)
         self.config, self.robot_port, self.guidance_port = write_config(
-            folder, restart, guidance_port)
+            folder, restart, guidance_port, secure)
         env = dict(os.environ)
         env["TRUSBOT_WORKSTATION_PORT"] = str(free_port()) if workstation else "off"
         env["PYTHONPATH"] = str(ROOT)
