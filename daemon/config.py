@@ -615,6 +615,13 @@ class SupervisionSettings(Strict):
     """More deaths than this and ``up`` ends anyway."""
 
 
+class WorkstationSettings(Strict):
+    config_file: Path | None = None
+    """The zenoh config file (an operator's, from ``trusbot security init``) of the
+    workstation and the demo that ``trusbot up`` starts; None: plain loopback sessions to the
+    services' endpoints (the simulation). With a file, its endpoints are used."""
+
+
 class RobotConfig(Strict):
     system: SystemSettings = SystemSettings()
     access: AccessSettings = AccessSettings()
@@ -627,6 +634,7 @@ class RobotConfig(Strict):
     sim: SimSettings = SimSettings()
     guidance: GuidanceSettings = GuidanceSettings()
     supervision: SupervisionSettings = SupervisionSettings()
+    workstation: WorkstationSettings = WorkstationSettings()
     joints: Annotated[list[Joint], Field(min_length=1, max_length=16)]
 
     @model_validator(mode="after")
@@ -641,6 +649,9 @@ class RobotConfig(Strict):
             raise ValueError(
                 f"can.master_node_id {self.can.master_node_id} is also a joint's node_id"
             )
+        if self.workstation.config_file is not None and not self.workstation.config_file.is_file():
+            raise ValueError(f"workstation.config_file {str(self.workstation.config_file)!r} "
+                             "is not a readable file")
         if self.kinematics.model == "trus4" and names != ["ry", "rx", "rz", "d"]:
             raise ValueError(
                 f"kinematics model 'trus4' needs joints named ry, rx, rz, d in order, got {names}"

@@ -7,7 +7,7 @@ import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -87,6 +87,18 @@ def with_env_file(
         "listen": [] if listen else settings.listen,
         "connect": [] if connect else settings.connect,
     })  # fmt: skip
+
+
+def client_settings(config: Any) -> ZenohSettings:
+    """The session of a client that ``trusbot up`` starts beside the services (the
+    workstation, the demo) for a robot config ``config``: its ``[workstation] config_file``
+    with that file's endpoints, else plain peer sessions to both services' listen endpoints."""
+    file = config.workstation.config_file
+    if file is not None:
+        return ZenohSettings(mode="peer", config_file=Path(file))
+    return ZenohSettings(
+        mode="peer", connect=list(config.zenoh.listen) + list(config.guidance.zenoh.listen)
+    )
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:

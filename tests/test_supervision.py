@@ -136,9 +136,29 @@ def test_up_runs_on_the_secure_layout(tmp_path: Path) -> None:
                    "guidance": f"tls/127.0.0.1:{free_port()}"},
         operators=("ws1",), observers=("viewer",),
     )
-    up = Up(tmp_path / "up", workstation=False, secure=layout.directory)
+    up = Up(tmp_path / "up", workstation=True, secure=layout.directory)
     try:
         up.wait_for(READY, timeout_s=180.0)
+        # the workstation, as ws1 ([workstation] config_file): an observer page gets the
+        # robot's state through it
+        import asyncio
+        import json
+        import re
+
+        import websockets
+
+        url = re.search(r"observer (http://\S+)", up.log())
+        assert url is not None, up.log()[-2000:]
+
+        async def first_state() -> dict[str, object]:
+            ws_url = url.group(1).replace("http://", "ws://").replace("/observer", "/ws/observer")
+            async with websockets.connect(ws_url) as ws:
+                while True:
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 20.0))
+                    if msg.get("t") == "state":
+                        return dict(msg["state"])
+
+        assert asyncio.run(first_state())["mode"] == "disabled"
         keys = Keys("sim")
         with open_session(ZenohSettings(config_file=layout.config("ws1"))) as s:
             robot = RobotClient(s, client_id="ws1", timeout_s=5.0)

@@ -61,6 +61,7 @@ def write_config(folder: Path, restart: bool = False, guidance_port: int | None 
         text = default_sim_text()
         for section, f in (("[zenoh]\n", robot_file), ("[guidance.zenoh]\n", guidance_file)):
             text = text.replace(section, f'{section}config_file = "{f}"\n', 1)
+        text += f'\n[workstation]\nconfig_file = "{secure / "ws1" / "zenoh.json5"}"\n'
         # the files' endpoints stand: drop the plain ones of sim.toml
         text = "\n".join(ln for ln in text.splitlines()
                          if not ln.startswith(("listen = [\"tcp/", "connect = [\"tcp/")))

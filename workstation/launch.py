@@ -20,7 +20,7 @@ from contextlib import ExitStack
 
 from daemon.config import RobotConfig
 from daemon.supervise import Supervisor, become_child, stop_child
-from protocol.zenoh_config import ZenohSettings
+from protocol.zenoh_config import ZenohSettings, client_settings
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +61,7 @@ def start_workstation(stack: ExitStack, config: RobotConfig, host: str = "127.0.
     except ValueError:
         log.warning("%s=%r is not a port number: workstation not started", PORT_ENV, raw)
         return None
-    settings = ZenohSettings(mode="peer",
-                             connect=list(config.zenoh.listen) + list(config.guidance.zenoh.listen))
+    settings = client_settings(config)
     token = secrets.token_urlsafe(16)
     child = multiprocessing.get_context("spawn").Process(
         target=_workstation_process, name="trusbot-workstation",
