@@ -96,6 +96,22 @@ class DriveSettings(Strict):
         return self
 
 
+U32 = Annotated[int, Field(ge=0, le=0xFFFF_FFFF)]
+
+
+class DriveIdentitySettings(Strict):
+    """What the joint's drive must say it is (CiA 301 0x1000 and the identity object 0x1018),
+    checked at start-up and before every enable: a swapped node id or a replaced drive is
+    refused before anything moves. Omitted fields are not checked."""
+
+    vendor_id: U32
+    product_code: U32
+    revision: U32 | None = None
+    serial_number: U32 | None = None
+    device_type: U32 | None = None
+    """0x1000 (CiA 402 servo: 0x00020192)."""
+
+
 class _JointBase(Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")]
     node_id: Annotated[int, Field(ge=1, le=127)]
@@ -103,6 +119,8 @@ class _JointBase(Strict):
     """How the drive is reached: a name of ``drivers.transports.TRANSPORTS``."""
     serial_port: str | None = None
     eds: Path = TRUSBOT_DRIVE_EDS
+    identity: DriveIdentitySettings | None = None
+    """The drive's expected identity (``[joints.identity]``); None: not checked."""
     """The drive's object dictionary (its vendor's EDS/DCF file); default: the simulated
     drive's, ``drivers/eds/trusbot_drive.eds``. A relative path is taken from the working
     directory."""

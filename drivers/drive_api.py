@@ -123,6 +123,15 @@ class DriveSetup:
 
 EmcyHandler = Callable[["Drive", int, int], None]
 
+IDENTITY_ADDRESSES: dict[str, tuple[int, int | None]] = {
+    "device_type": (0x1000, None),
+    "vendor_id": (0x1018, 1),
+    "product_code": (0x1018, 2),
+    "revision": (0x1018, 3),
+    "serial_number": (0x1018, 4),
+}
+"""Where each identity field lives in the object dictionary (CiA 301)."""
+
 
 @dataclass(frozen=True)
 class DriveContext:
@@ -170,6 +179,8 @@ class Drive(Protocol):
     def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None: ...
 
     def read_limits(self) -> DriveLimits: ...
+
+    def read_identity(self) -> dict[str, int]: ...
 
     def verify_limits(self, expected: DriveLimits) -> None: ...
 
@@ -273,6 +284,11 @@ class Cia402DriveBase(abc.ABC):
         self._write_object(0x6099, 1, setup.homing_speed)
         self._write_object(0x6099, 2, max(1, setup.homing_speed // 4))
         self._write_object(0x609A, None, setup.profile_acceleration)
+
+    def read_identity(self) -> dict[str, int]:
+        """The drive's device type (0x1000) and identity object (0x1018 sub 1-4), by SDO."""
+        return {name: self._read_object(index, sub) for name, (index, sub) in
+                IDENTITY_ADDRESSES.items()}
 
     def read_limits(self) -> DriveLimits:
         values = {

@@ -49,7 +49,7 @@ from drivers.axis import Axis
 from drivers.can_bus import SupervisedNetwork, open_network
 from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
 from drivers.drive import DriveLimits, DriveSetup
-from drivers.drive_api import Drive, DriveContext, JointDrive
+from drivers.drive_api import IDENTITY_ADDRESSES, Drive, DriveContext, JointDrive
 from drivers.errors import DriverError, LimitMismatchError
 from drivers.transports import open_drive
 from protocol.errors import (
@@ -115,6 +115,10 @@ class LoopStats:
             "p99": dev[min(len(dev) - 1, int(0.99 * len(dev)))],
             "max": dev[-1],
         }
+
+
+class IdentityMismatchError(DriverError):
+    """A drive is not the one its joint's configuration names (0x1000 / 0x1018)."""
 
 
 class RobotController:
@@ -200,7 +204,29 @@ class RobotController:
             if self._mode is RobotMode.STARTING:
                 self._set_mode(RobotMode.DISABLED, "all drives read and disabled")
 
+    def identity_mismatches(self) -> list[str]:
+        """One line per identity field of a drive that differs from its joint's
+        ``identity`` setting: the joint, node, object and both values (nothing for joints
+        without one). Raises what the SDO reads raise."""
+        out: list[str] = []
+        for ax in self.axes:
+            want = self._joint_cfg(ax.name).identity
+            if want is None:
+                continue
+            have = ax.drive.read_identity()
+            for name, (index, sub) in IDENTITY_ADDRESSES.items():
+                expected = getattr(want, name)
+                if expected is not None and have[name] != expected:
+                    where = f"0x{index:04X}" + ("" if sub is None else f":{sub}")
+                    out.append(f"joint {ax.name} (node {ax.drive.node_id}): {where} "
+                               f"{name.replace('_', ' ')} is 0x{have[name]:08X} on the drive, "
+                               f"0x{expected:08X} in the configuration")
+        return out
+
     def _bring_up(self) -> None:
+        wrong = self.identity_mismatches()  # before anything is written to any drive
+        if wrong:
+            raise DriverError("drive identity differs: " + "; ".join(wrong))
         for ax in self.axes:
             snap = ax.drive.read_snapshot()
             self.events.emit(
@@ -744,6 +770,9 @@ class RobotController:
             self._set_mode(RobotMode.STARTING, f"enabling for {client}")
         self.events.emit("command", f"enable by {client}", client=client)
         try:
+            wrong = self.identity_mismatches()  # a cleared start-up fault does not skip it
+            if wrong:
+                raise IdentityMismatchError("drive identity differs: " + "; ".join(wrong))
             for ax in self.axes:
                 ax.drive.verify_limits(self.expected_limits(ax))  # safety 3
             for ax in self.axes:
@@ -761,6 +790,8 @@ class RobotController:
             with self._lock:
                 if self._mode is RobotMode.STARTING:
                     self._set_mode(RobotMode.DISABLED, f"enable failed: {exc}")
+            if isinstance(exc, IdentityMismatchError):
+                raise WrongStateError(f"enable blocked: {exc}") from None
             if isinstance(exc, LimitMismatchError):
                 raise WrongStateError(
                     f"enable blocked: drive limits differ: {exc}", {"node_id": exc.node_id}
@@ -792,6 +823,13 @@ class RobotController:
             self._authorize(client, "clear_fault")
             self._require(RobotMode.FAULT, RobotMode.STOPPED, action="clear_fault")
         self.events.emit("command", f"clear_fault by {client}", client=client)
+        try:
+            wrong = self.identity_mismatches()  # a wrong drive is never cleared into use
+        except DriverError as exc:
+            raise FaultError(f"cannot clear: drive identity unreadable: {exc}") from None
+        if wrong:
+            raise FaultError("cannot clear: drive identity differs: " + "; ".join(wrong),
+                             {"mismatches": wrong})
         limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
         silent = [
             ax.name for ax in self.axes if (age := ax.drive.heartbeat_age()) is None or age > limit
