@@ -498,6 +498,88 @@ def robot_take_control(
         _fail(exc)
 
 
+@robot_app.command("scan-bus")
+def robot_scan_bus(
+    interface: Annotated[str | None, typer.Option(
+        help="python-can interface (socketcan, pcan, virtual, ...); default: the config's")] = None,
+    channel: Annotated[str | None, typer.Option(
+        help="CAN channel (vcan0, can0, ...); default: the config's")] = None,
+    config: Annotated[Path | None, typer.Option(
+        "--config", "-c", help="Robot config: which joint each node is, and its identity.")
+    ] = None,
+    listen: Annotated[float, typer.Option(help="Seconds to listen for answers.")] = 0.5,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object.")] = False,
+) -> None:
+    """The nodes on a CAN bus (NMT heartbeat + SDO reads of 0x1000 and 0x1018; nothing is
+    written): device type, identity, NMT state and which configured joint each is. Exit 1
+    when a configured joint is missing or its drive is not the configured one. Run it with
+    the robot service stopped: its SDO reads would meet the service's."""
+    import json as _json
+
+    from drivers.can_bus import open_bus
+    from drivers.commissioning import identity_differences, scan_bus
+
+    cfg = _load(config, sim=False) if config is not None else None
+    iface = interface or (cfg.can.interface if cfg else None)
+    chan = channel or (cfg.can.channel if cfg else None)
+    if iface is None or chan is None:
+        error("give --interface and --channel, or --config robot.toml")
+        raise typer.Exit(2)
+    import can
+    import canopen
+
+    net = canopen.Network()
+    try:
+        net.bus = open_bus(iface, chan, cfg.can.bitrate if cfg else 500_000)
+        net.connect()
+    except (can.CanError, OSError, ValueError, ImportError) as exc:  # one line, exit 2
+        error(f"--interface {iface} --channel {chan}: {exc}")
+        raise typer.Exit(2) from None
+    try:
+        reports = scan_bus(net, listen_s=listen)
+    finally:
+        net.disconnect()
+    joints = {j.node_id: j for j in cfg.joints} if cfg else {}
+    problems: list[str] = []
+    rows = []
+    for rep in reports:
+        j = joints.get(rep.node_id)
+        if j is None:
+            match = "not configured" if cfg else "-"
+        elif j.identity is None:
+            match = f"{j.name} (identity not configured)"
+        else:
+            diff = identity_differences(rep.identity, j.identity)
+            match = f"{j.name}: " + ("matches" if not diff else "DIFFERS: " + "; ".join(diff))
+            problems += [f"joint {j.name} (node {rep.node_id}): {d}" for d in diff]
+        rows.append((rep, match))
+    found = {r.node_id for r in reports}
+    problems += [f"joint {j.name} (node {n}): no answer on the bus"
+                 for n, j in joints.items() if n not in found]
+    if as_json:
+        print(_json.dumps({"interface": iface, "channel": chan,
+                           "nodes": [dict(r.to_json(), joint=m) for r, m in rows],
+                           "problems": problems}, indent=1))
+    else:
+        table = Table(title=f"{iface}:{chan}: {len(reports)} node(s)")
+        for col in ("node", "device type", "vendor", "product", "revision", "serial", "NMT",
+                    "joint"):
+            table.add_column(col, no_wrap=col != "joint")
+        for rep, m in rows:
+            f = {k: f"0x{v:08X}" for k, v in rep.identity.items()}
+            table.add_row(str(rep.node_id), f.get("device_type", "?"), f.get("vendor_id", "?"),
+                          f.get("product_code", "?"), f.get("revision", "?"),
+                          f.get("serial_number", "?"), rep.nmt_state or "no heartbeat", m)
+        console.print(table)
+        for rep in reports:
+            for e in rep.errors:
+                plain(f"node {rep.node_id}: {e}")
+        for pr in problems:
+            error(pr)
+    if problems:
+        raise typer.Exit(1)
+
+
 @robot_app.command("check-capture")
 def robot_check_capture(
     capture: Annotated[Path | None, typer.Argument(
