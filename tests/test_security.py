@@ -751,3 +751,82 @@ def test_a_late_observer_gets_the_cached_state_under_the_acl(
             sub.undeclare()
     finally:
         rig.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# per-role certificates and the CA key kept out of the deployed folder (issue 23, item 3)
+
+
+def test_only_the_services_have_server_certificates_naming_their_own_host(
+    tmp_path: Path,
+) -> None:
+    from cryptography import x509
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    layout = init_security(tmp_path / "sec", endpoints={
+        "robot": "tls/10.0.0.5:7447", "guidance": "tls/guidance.lab:7448"},
+        operators=("ws1",), observers=("viewer",))
+
+    def cert(name: str) -> x509.Certificate:
+        return x509.load_pem_x509_certificate((layout.directory / name / "cert.pem").read_bytes())
+
+    def sans(name: str) -> set[str]:
+        try:
+            ext = cert(name).extensions.get_extension_for_class(x509.SubjectAlternativeName)
+        except x509.ExtensionNotFound:
+            return set()
+        return {str(v) for v in ext.value.get_values_for_type(x509.IPAddress)} | set(
+            ext.value.get_values_for_type(x509.DNSName))
+
+    def eku(name: str) -> set[Any]:
+        return set(cert(name).extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+
+    assert sans("robot") == {"10.0.0.5", "127.0.0.1", "localhost"}
+    assert sans("guidance") == {"guidance.lab", "127.0.0.1", "localhost"}
+    assert sans("ws1") == set() and sans("viewer") == set()
+    assert eku("ws1") == eku("viewer") == {ExtendedKeyUsageOID.CLIENT_AUTH}
+    assert ExtendedKeyUsageOID.SERVER_AUTH in eku("robot")
+
+
+def test_a_workstation_certificate_cannot_pose_as_the_robot(ident: SecurityLayout) -> None:
+    """A stolen ws2 key serving the robot's endpoint: ws1, which verifies the name it connects
+    to, gets no answer from it; the control (the robot's own certificate) answers."""
+    ck = CommandKeys("sim")
+    key = ck.robot_cmd("state", "ws1")
+    for who, expect in (("ws2", 0), ("robot", 1)):
+        d = ident.directory / who
+        conf = zenoh_config(settings(ident, "robot"))
+        conf.insert_json5("transport/link/tls/listen_certificate", json.dumps(str(d / "cert.pem")))
+        conf.insert_json5("transport/link/tls/listen_private_key", json.dumps(str(d / "key.pem")))
+        conf.insert_json5("access_control/enabled", "false")
+        with zenoh.open(conf) as fake:
+            q = fake.declare_queryable(key, lambda query: query.reply(key, b"{}"))
+            with open_session(settings(ident, "ws1")) as ws1:
+                time.sleep(SETTLE_S)
+                got = [r for r in ws1.get(key, timeout=1.0) if r.ok is not None]
+            q.undeclare()
+        assert len(got) == expect, (who, got)
+
+
+def test_the_ca_key_can_stay_out_of_the_deployed_folder(
+    tmp_path: Path, channel: str
+) -> None:
+    from daemon.robot.service import RobotService
+
+    deployed, offline = tmp_path / "deploy", tmp_path / "offline-ca"
+    layout = init_security(deployed, endpoints={"robot": f"tls/127.0.0.1:{free_port()}",
+                                                "guidance": f"tls/127.0.0.1:{free_port()}"},
+                           operators=("ws1",), observers=(), ca_dir=offline)
+    assert not list(deployed.rglob("ca.key"))
+    assert (offline / "ca.key").stat().st_mode & 0o077 == 0
+    assert (deployed / "ca" / "ca.pem").read_bytes() == (offline / "ca.pem").read_bytes()
+    with pytest.raises(SecurityInitError, match="outside"):
+        init_security(tmp_path / "x", ca_dir=tmp_path / "x" / "ca")
+    data = make_config(channel, tmp_path).model_dump(mode="python")
+    data["zenoh"] = {"config_file": layout.config("robot")}
+    cfg = type(make_config(channel, tmp_path)).model_validate(data)
+    with SimRobotWorld(cfg), RobotService(cfg), open_session(
+        ZenohSettings(config_file=layout.config("ws1"))
+    ) as ws1:
+        op = RobotClient(ws1, client_id="ws1", timeout_s=5.0)
+        wait_for(lambda: op.state().mode is RobotMode.DISABLED, what="the service on it")

@@ -36,6 +36,10 @@ def init_cmd(
         list[str] | None, typer.Option(help="Observer identity (repeatable).")
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace the keys in a non-empty DIR.")] = False,
+    ca_out: Annotated[Path | None, typer.Option(
+        "--ca-out", help="Write the CA (its private key) here, outside DIR: DIR then holds only "
+                         "ca/ca.pem, and the signing key never travels with the identities.")
+    ] = None,
 ) -> None:
     """Write a private CA, per-identity certificates, passwords and zenoh configs into DIR."""
     try:
@@ -46,13 +50,16 @@ def init_cmd(
             operators=tuple(operator or ["ws1"]),
             observers=tuple(observer if observer is not None else ["viewer"]),
             overwrite=overwrite,
+            ca_dir=ca_out,
         )
     except SecurityInitError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     for name, f in layout.identities.items():
         typer.echo(f"{name:12s} {f.identity.role.value:9s} {f.config}")
-    typer.echo(f"CA certificate {layout.ca_certificate}; keep {layout.directory}/ca/ca.key offline")
+    key = (ca_out / "ca.key") if ca_out is not None else layout.directory / "ca" / "ca.key"
+    typer.echo(f"CA certificate {layout.ca_certificate}; CA key {key}: keep it offline, on no "
+               "robot, guidance or workstation machine")
 
 
 def main() -> None:

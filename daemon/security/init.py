@@ -122,14 +122,20 @@ def init_security(
     observers: Sequence[str] = ("viewer",),
     lease_ms: int = LEASE_MS,
     overwrite: bool = False,
+    ca_dir: Path | str | None = None,
 ) -> SecurityLayout:
     """Write the CA, certificates, passwords and zenoh configs of every identity.
 
     Identities: ``robot`` and ``guidance`` (the services), each name of ``operators`` (role
     operator) and of ``observers`` (role observer). ``endpoints`` maps ``robot``/``guidance`` to
-    their ``tls/HOST:PORT`` listen locator (defaults 127.0.0.1:7447/7448); the hosts go into every
-    certificate's subject alternative names. Refuses a non-empty ``directory`` unless
-    ``overwrite`` (a second run would silently replace keys other hosts already hold).
+    their ``tls/HOST:PORT`` listen locator (defaults 127.0.0.1:7447/7448); each service's own
+    host goes into its certificate's subject alternative names, and the workstations' and
+    observers' certificates are client-only (no host, client authentication only): no
+    identity can pose as a service whose host name a client verifies. ``ca_dir`` (default
+    ``directory/ca``) receives the CA's key and certificate; the deployed ``directory`` then
+    holds only ``ca/ca.pem``, so the key that signs identities need never travel with them.
+    Refuses a non-empty ``directory`` unless ``overwrite`` (a second run would silently
+    replace keys other hosts already hold).
     """
     root = Path(directory).resolve()
     check_chunk(system, "system")
@@ -154,8 +160,21 @@ def init_security(
         *(Identity(n, Role.OBSERVER) for n in observers),
     ]
     ck = CommandKeys(system)
-    hosts = sorted({endpoint_host(ep)[1] for ep in eps.values()})
-    ca = create_authority(root / "ca")
+    if ca_dir is not None:
+        ca_root = Path(ca_dir).resolve()
+        if ca_root == root or root in ca_root.parents:
+            raise SecurityInitError(f"ca_dir {ca_root} must be outside {root} (it holds the "
+                                    "CA's key, which must not be deployed)")
+        if ca_root.exists() and any(ca_root.iterdir()) and not overwrite:
+            raise SecurityInitError(f"{ca_root} is not empty; pass overwrite to replace its keys")
+        ca = create_authority(ca_root)
+        os.chmod(ca_root, 0o700)
+        (root / "ca").mkdir(exist_ok=True)
+        deployed_ca = root / "ca" / "ca.pem"
+        deployed_ca.write_bytes(ca.paths.certificate.read_bytes())
+    else:
+        ca = create_authority(root / "ca")
+        deployed_ca = ca.paths.certificate
     passwords = {i.name: secrets.token_urlsafe(24) for i in idents}
     services = [i for i in idents if i.role in (Role.ROBOT, Role.GUIDANCE)]
     clients = [i for i in idents if i.role in (Role.OPERATOR, Role.OBSERVER)]
@@ -168,7 +187,11 @@ def init_security(
         d = root / ident.name
         d.mkdir(exist_ok=True)
         os.chmod(d, 0o700)
-        cp = issue_certificate(ca, ident.name, d, hosts)
+        if ident.role in (Role.ROBOT, Role.GUIDANCE):
+            own = [endpoint_host(eps[ident.role.value])[1]]
+            cp = issue_certificate(ca, ident.name, d, own, server=True)
+        else:
+            cp = issue_certificate(ca, ident.name, d, server=False)
         files: dict[str, Path] = {"cert": cp.certificate, "key": cp.private_key}
         if ident.role is Role.ROBOT:
             listen, connect = [eps["robot"]], []
@@ -187,7 +210,7 @@ def init_security(
         conf = _zenoh_config(
             ident,
             files,
-            ca.paths.certificate,
+            deployed_ca,
             passwords[ident.name],
             listen,
             connect,
@@ -214,11 +237,11 @@ def init_security(
         "system": system,
         "key_scheme": "identity",
         "endpoints": eps,
-        "ca_certificate": str(ca.paths.certificate),
+        "ca_certificate": str(deployed_ca),
         "identities": [
             {"name": f.identity.name, "role": f.identity.role.value, "config": str(f.config)}
             for f in out.values()
         ],
     }
     (root / "security.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return SecurityLayout(root, system, eps, ca.paths.certificate, out)
+    return SecurityLayout(root, system, eps, deployed_ca, out)

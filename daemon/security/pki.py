@@ -126,12 +126,18 @@ def _san(hosts: Iterable[str]) -> x509.SubjectAlternativeName:
 
 
 def issue_certificate(
-    ca: Authority, common_name: str, directory: Path, hosts: Iterable[str] = ()
+    ca: Authority, common_name: str, directory: Path, hosts: Iterable[str] = (),
+    server: bool = True,
 ) -> CertPaths:
-    """Issue ``cert.pem`` and ``key.pem`` (0600) for ``common_name`` into ``directory``."""
+    """Issue ``cert.pem`` and ``key.pem`` (0600) for ``common_name`` into ``directory``.
+
+    A ``server`` certificate (a service that listens) names ``hosts`` (and localhost) in its
+    subject alternative names and may authenticate a server and a client; a client-only one
+    (a workstation, an observer) names no host and may authenticate a client only, so its
+    holder cannot pose as a service to a client that verifies the name it connects to."""
     key = ec.generate_private_key(ec.SECP256R1())
     now = dt.datetime.now(dt.UTC)
-    cert = (
+    builder = (
         x509.CertificateBuilder()
         .subject_name(_name(common_name, "trusbot"))
         .issuer_name(ca.certificate.subject)
@@ -157,11 +163,15 @@ def issue_certificate(
         .add_extension(
             x509.ExtendedKeyUsage(
                 [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+                if server else [ExtendedKeyUsageOID.CLIENT_AUTH]
             ),
             critical=False,
         )
-        .add_extension(_san(hosts), critical=False)
-        .add_extension(
+    )
+    if server:
+        builder = builder.add_extension(_san(hosts), critical=False)
+    cert = (
+        builder.add_extension(
             x509.AuthorityKeyIdentifier.from_issuer_public_key(ca.key.public_key()), critical=False
         )
         .sign(ca.key, hashes.SHA256())
