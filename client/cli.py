@@ -517,7 +517,7 @@ def robot_scan_bus(
     import json as _json
 
     from drivers.can_bus import open_bus
-    from drivers.commissioning import identity_differences, scan_bus
+    from drivers.commissioning import identity_problems, scan_bus
 
     cfg = _load(config, sim=False) if config is not None else None
     iface = interface or (cfg.can.interface if cfg else None)
@@ -549,7 +549,7 @@ def robot_scan_bus(
         elif j.identity is None:
             match = f"{j.name} (identity not configured)"
         else:
-            diff = identity_differences(rep.identity, j.identity)
+            diff = identity_problems(rep.identity, j.identity)
             match = f"{j.name}: " + ("matches" if not diff else "DIFFERS: " + "; ".join(diff))
             problems += [f"joint {j.name} (node {rep.node_id}): {d}" for d in diff]
         rows.append((rep, match))

@@ -14,7 +14,7 @@ from typing import Any
 
 import canopen
 
-from drivers.drive_api import IDENTITY_ADDRESSES
+from drivers.drive_api import IDENTITY_ADDRESSES, identity_differences, identity_label
 
 NMT_STATES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
 """Heartbeat state byte (CiA 301) -> name."""
@@ -63,8 +63,7 @@ def scan_bus(network: canopen.Network, limit: int = 127, listen_s: float = 0.5,
                         raw = node.sdo.upload(index, sub or 0)
                         rep.identity[name] = int.from_bytes(raw[:4], "little")
                     except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as exc:
-                        where = f"0x{index:04X}" + ("" if sub is None else f":{sub}")
-                        rep.errors.append(f"{where} {name.replace('_', ' ')}: {exc}")
+                        rep.errors.append(f"{identity_label(name)}: {exc}")
             finally:
                 network.nodes.pop(node_id, None)
             reports.append(rep)
@@ -77,22 +76,12 @@ def scan_bus(network: canopen.Network, limit: int = 127, listen_s: float = 0.5,
             network.unsubscribe(0x700 + node_id, on_heartbeat)
 
 
-def identity_differences(have: dict[str, int], want: Any) -> list[str]:
+def identity_problems(have: dict[str, int], want: Any) -> list[str]:
     """``want`` (a joint's ``identity`` setting) against what a node answered: one line per
     field that differs or was not read."""
-    out = []
-    for name, (index, sub) in IDENTITY_ADDRESSES.items():
-        expected = getattr(want, name)
-        if expected is None:
-            continue
-        where = f"0x{index:04X}" + ("" if sub is None else f":{sub}")
-        got = have.get(name)
-        if got is None:
-            out.append(f"{where} {name.replace('_', ' ')} not read")
-        elif got != expected:
-            out.append(f"{where} {name.replace('_', ' ')} is 0x{got:08X}, 0x{expected:08X} "
-                       "configured")
-    return out
+    return [f"{label} not read" if got is None else
+            f"{label} is 0x{got:08X}, 0x{expected:08X} configured"
+            for label, got, expected in identity_differences(have, want)]
 
 
-__all__ = ["NMT_STATES", "NodeReport", "identity_differences", "scan_bus"]
+__all__ = ["NMT_STATES", "NodeReport", "identity_problems", "scan_bus"]

@@ -133,6 +133,24 @@ IDENTITY_ADDRESSES: dict[str, tuple[int, int | None]] = {
 """Where each identity field lives in the object dictionary (CiA 301)."""
 
 
+def identity_label(name: str) -> str:
+    """``"0x1018:4 serial number"``: an identity field's object and name."""
+    index, sub = IDENTITY_ADDRESSES[name]
+    return f"0x{index:04X}" + ("" if sub is None else f":{sub}") + " " + name.replace("_", " ")
+
+
+def identity_differences(have: dict[str, int], want: Any) -> list[tuple[str, int | None, int]]:
+    """``want`` (a joint's ``identity`` setting: a field None is not checked) against what a
+    drive answered (``have``, a field missing: not read): ``(label, got, expected)`` for each
+    field that differs or was not read."""
+    out: list[tuple[str, int | None, int]] = []
+    for name in IDENTITY_ADDRESSES:
+        expected = getattr(want, name)
+        if expected is not None and have.get(name) != expected:
+            out.append((identity_label(name), have.get(name), expected))
+    return out
+
+
 @dataclass(frozen=True)
 class DriveContext:
     """What a joint's drive gets from the robot service, whatever its transport

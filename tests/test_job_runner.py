@@ -94,16 +94,22 @@ def test_the_watchers_own_stall_is_not_the_starters_silence() -> None:
     assert job.state is JobState.CANCELLED
 
 
-def test_a_starter_that_never_beat_is_left_to_its_token() -> None:
-    jobs, stops, release = _runner()
-    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
-    jobs.starter_beat("viewer")  # another client's beats, long ago
-    t = time.monotonic() + 10.0
+def _assert_left_to_its_token(jobs: JobRunner, job: Any, stops: list[str],
+                              release: threading.Event, t: float) -> None:
+    """Half a second of the watcher's ticks from ``t`` cancels nothing; the job then ends
+    DONE when released."""
     assert _tick_until(jobs, t, t + 0.5) is None
     assert job.state is JobState.RUNNING and stops == []
     release.set()
     jobs.join()
     assert job.state is JobState.DONE
+
+
+def test_a_starter_that_never_beat_is_left_to_its_token() -> None:
+    jobs, stops, release = _runner()
+    job = jobs.start("scan", _until_cancelled_or(release), "ws1")
+    jobs.starter_beat("viewer")  # another client's beats, long ago
+    _assert_left_to_its_token(jobs, job, stops, release, time.monotonic() + 10.0)
 
 
 def test_a_starter_whose_beats_had_stopped_before_the_job_is_left_to_its_token() -> None:
@@ -114,12 +120,7 @@ def test_a_starter_whose_beats_had_stopped_before_the_job_is_left_to_its_token()
     jobs.starter_beat("ws1")
     time.sleep(TIMEOUT_S + 0.1)  # its beats ended longer than the timeout before the job
     job = jobs.start("scan", _until_cancelled_or(release), "ws1")
-    t = time.monotonic()
-    assert _tick_until(jobs, t, t + 0.5) is None
-    assert job.state is JobState.RUNNING and stops == []
-    release.set()
-    jobs.join()
-    assert job.state is JobState.DONE
+    _assert_left_to_its_token(jobs, job, stops, release, time.monotonic())
 
 
 def test_beats_count_silence_only_while_the_receiver_listens() -> None:

@@ -457,18 +457,24 @@ def secure(ident: SecurityLayout, channel: str, tmp_path: Path) -> Iterator[Secu
         rig.close()
 
 
+def _state_subscriber(session: zenoh.Session, states: list[RobotState]) -> Any:
+    """robot/state as a workstation reads it: an advanced subscriber with the late-joiner
+    history, each sample appended to ``states``."""
+    return zext.declare_advanced_subscriber(
+        session,
+        KEYS.robot_state,
+        lambda s: states.append(RobotState.model_validate_json(s.payload.to_bytes())),
+        history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+    )
+
+
 def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
     ws1 = secure.session("ws1")
     op = RobotClient(ws1, client_id="ws1", timeout_s=5.0)
     wait_for(lambda: op.state().mode is RobotMode.DISABLED, what="start-up over TLS + ACL")
     viewer = secure.session("viewer")
     states: list[RobotState] = []
-    sub = zext.declare_advanced_subscriber(
-        viewer,
-        KEYS.robot_state,
-        lambda s: states.append(RobotState.model_validate_json(s.payload.to_bytes())),
-        history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-    )
+    sub = _state_subscriber(viewer, states)
     try:
         op.enable()
         r = op.home()
@@ -738,12 +744,7 @@ def test_a_late_observer_gets_the_cached_state_under_the_acl(
         time.sleep(10.5)  # one live sample is in the cache now
         states: list[RobotState] = []
         viewer = rig.session("viewer")
-        sub = zext.declare_advanced_subscriber(
-            viewer,
-            KEYS.robot_state,
-            lambda s: states.append(RobotState.model_validate_json(s.payload.to_bytes())),
-            history=zext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-        )
+        sub = _state_subscriber(viewer, states)
         try:
             wait_for(lambda: bool(states), timeout_s=3.0, what="the cached robot/state")
             assert states[0].mode is RobotMode.DISABLED

@@ -219,12 +219,17 @@ class JobRunner:
         with self._lock:
             return [self._jobs[i] for i in self._order if i in self._jobs]
 
-    def cancel(self, job_id: str | None, by: str | None = None) -> Job:
-        """Cancel ``job_id`` (default: the running job) on behalf of ``by`` (a client, or why);
-        the robot stops first. Who may cancel is the caller's check (the service's)."""
+    def find(self, job_id: str | None) -> Job:
+        """Job ``job_id``, or the running one when None; NotFoundError otherwise."""
         job = self.get(job_id) if job_id is not None else self.running()
         if job is None:
             raise NotFoundError("no job is running", {"job_id": job_id})
+        return job
+
+    def cancel(self, job_id: str | None, by: str | None = None) -> Job:
+        """Cancel ``job_id`` (default: the running job) on behalf of ``by`` (a client, or why);
+        the robot stops first. Who may cancel is the caller's check (the service's)."""
+        job = self.find(job_id)
         if job.state is JobState.RUNNING:
             if job.cancelled_by is None:
                 job.cancelled_by = by

@@ -327,9 +327,7 @@ class GuidanceService:
             return JobsReply(jobs=[j.status() for j in self.jobs.list()], instance=self.instance)
 
         def cancel(r: JobRequest) -> JobReply:
-            job = self.jobs.get(r.job_id) if r.job_id is not None else self.jobs.running()
-            if job is None:
-                raise NotFoundError("no job is running", {"job_id": r.job_id})
+            job = self.jobs.find(r.job_id)
             if job.state is JobState.RUNNING and r.client != job.client:
                 self._authorize_cancel(r.client, job)
             return JobReply(job=self.jobs.cancel(job.id, by=r.client).status())

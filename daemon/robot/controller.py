@@ -49,7 +49,7 @@ from drivers.axis import Axis
 from drivers.can_bus import SupervisedNetwork, open_network
 from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
 from drivers.drive import DriveLimits, DriveSetup
-from drivers.drive_api import IDENTITY_ADDRESSES, Drive, DriveContext, JointDrive
+from drivers.drive_api import Drive, DriveContext, JointDrive, identity_differences
 from drivers.errors import DriverError, LimitMismatchError
 from drivers.transports import open_drive
 from protocol.errors import (
@@ -213,14 +213,10 @@ class RobotController:
             want = self._joint_cfg(ax.name).identity
             if want is None:
                 continue
-            have = ax.drive.read_identity()
-            for name, (index, sub) in IDENTITY_ADDRESSES.items():
-                expected = getattr(want, name)
-                if expected is not None and have[name] != expected:
-                    where = f"0x{index:04X}" + ("" if sub is None else f":{sub}")
-                    out.append(f"joint {ax.name} (node {ax.drive.node_id}): {where} "
-                               f"{name.replace('_', ' ')} is 0x{have[name]:08X} on the drive, "
-                               f"0x{expected:08X} in the configuration")
+            out += [f"joint {ax.name} (node {ax.drive.node_id}): {label} is 0x{got or 0:08X} "
+                    f"on the drive, 0x{expected:08X} in the configuration"
+                    for label, got, expected in
+                    identity_differences(ax.drive.read_identity(), want)]
         return out
 
     def _bring_up(self) -> None:
