@@ -15,9 +15,9 @@ the question fails (any doubt stops the robot).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
@@ -119,30 +119,74 @@ class Presence:
                 log.debug("undeclaring %s", self.key, exc_info=True)
 
 
-class Beats:
-    """Each client's last liveness beat and the dead-man's judgement of its silence (safety
-    15), on the receiver's monotonic clock.
+class Listening:
+    """The time a receiver was deaf: the stall rule that keeps a receiver from taking its own
+    stall for the silence of what it listens to (a client's liveness beats, a drive's
+    heartbeat).
 
     A receiver that stalls (its process starved of CPU, its interpreter held by one long call)
-    hears no beats while it stalls, and the beats that came meanwhile may still wait in its
-    queue when it looks again: the silence it would measure is its own. So silence is counted
-    only over the time the receiver was listening: the caller ticks the judge every
+    hears nothing while it stalls, and what came meanwhile may still wait in its queue when it
+    looks again: the silence it would measure is partly its own. The caller ticks this every
     ``tick_s``; a tick later than ``tick_s + stall_s`` after the previous one marks a stall,
-    and the silence of every client then counts from the end of the stall. A frozen client is
-    still stopped within ``timeout_s`` of the receiver's listening again; a stall shorter than
-    ``stall_s`` is not detected and delays at most by its length.
+    and the time from when that tick was due to when it came is deaf time. A source's silence
+    is the time since it was last heard minus the deaf time in between
+    (:meth:`silence`). So a silent source is still caught, at the latest, its timeout plus the
+    receiver's deaf time after it was last heard, however often the receiver stalls (a
+    receiver always late would otherwise never judge); a stall shorter than ``stall_s`` is
+    not detected and counts as listening. Deaf time older than ``horizon_s`` is forgotten
+    (a silence longer than that is judged on the wall clock: sooner, never later).
+    :attr:`stalls` counts the stalls seen. ``tick`` and ``silence`` run on one thread."""
+
+    def __init__(self, tick_s: float, stall_s: float = BEAT_PERIOD_S, horizon_s: float = 60.0):
+        self.tick_s = tick_s
+        self.stall_s = stall_s
+        self.horizon_s = horizon_s
+        self.stalls = 0
+        self._tick: float | None = None
+        self._deaf: deque[tuple[float, float]] = deque()
+
+    def tick(self, now: float) -> None:
+        if self._tick is not None and now - self._tick > self.tick_s + self.stall_s:
+            self._deaf.append((self._tick + self.tick_s, now))
+            self.stalls += 1
+            while self._deaf[0][1] < now - self.horizon_s:
+                self._deaf.popleft()
+        self._tick = now
+
+    def deaf(self, start: float, end: float) -> float:
+        """The deaf time (s) within ``[start, end]``."""
+        return sum(max(0.0, min(b, end) - max(a, start)) for a, b in self._deaf)
+
+    def silence(self, last: float, now: float) -> float:
+        """The silence (s) of a source last heard at ``last``: the time since, less the time
+        the receiver was deaf."""
+        return now - last - self.deaf(last, now)
+
+
+class Beats:
+    """Each client's last liveness beat and the dead-man's judgement of its silence (safety
+    15), on the receiver's monotonic clock, less the receiver's own deaf time
+    (:class:`Listening`): the caller ticks the judge every ``tick_s`` (or ticks the
+    ``listening`` it shares). A frozen client is stopped within ``timeout_s`` of its last
+    beat plus the time the receiver was stalled meanwhile.
 
     ``beat`` runs on zenoh's thread (one dict store); ``tick`` and ``silent_for`` on the
     caller's."""
 
-    def __init__(self, timeout_s: float, tick_s: float, stall_s: float = BEAT_PERIOD_S) -> None:
+    def __init__(
+        self,
+        timeout_s: float,
+        tick_s: float,
+        stall_s: float = BEAT_PERIOD_S,
+        listening: Listening | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
-        self.tick_s = tick_s
-        self.stall_s = stall_s
-        self.stalls = 0
+        self.listening = Listening(tick_s, stall_s) if listening is None else listening
         self._last: dict[str, float] = {}
-        self._tick: float | None = None
-        self._listening_since = -math.inf
+
+    @property
+    def stalls(self) -> int:
+        return self.listening.stalls
 
     def beat(self, client: str, at: float | None = None) -> None:
         self._last[client] = time.monotonic() if at is None else at
@@ -157,10 +201,7 @@ class Beats:
             self._last.pop(client, None)
 
     def tick(self, now: float) -> None:
-        if self._tick is not None and now - self._tick > self.tick_s + self.stall_s:
-            self._listening_since = now
-            self.stalls += 1
-        self._tick = now
+        self.listening.tick(now)
 
     def silent_for(self, client: str, since: float, now: float) -> float | None:
         """How long ``client`` has been silent (s), if that is over the timeout and it was
@@ -170,8 +211,7 @@ class Beats:
         last = self._last.get(client)
         if last is None or last < since - self.timeout_s:
             return None
-        heard = max(last, self._listening_since)
-        return now - last if now - heard > self.timeout_s else None
+        return now - last if self.listening.silence(last, now) > self.timeout_s else None
 
 
 def watch_beats(
@@ -192,6 +232,7 @@ __all__ = [
     "BEAT_PERIOD_S",
     "Beats",
     "GoneFn",
+    "Listening",
     "Presence",
     "report_if_gone",
     "still_held",

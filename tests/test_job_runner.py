@@ -123,31 +123,44 @@ def test_a_starter_whose_beats_had_stopped_before_the_job_is_left_to_its_token()
     _assert_left_to_its_token(jobs, job, stops, release, time.monotonic())
 
 
-def test_beats_count_silence_only_while_the_receiver_listens() -> None:
-    """``Beats`` on its own: a client's silence is measured from its last beat, or from the
-    end of the receiver's last stall if that is later; a stall shorter than ``stall_s`` is
-    not one."""
+def test_beats_do_not_count_the_receivers_own_stalls_as_silence() -> None:
+    """``Beats`` on its own: a client's silence is the time since its last beat less the time
+    the receiver was stalled meanwhile (a tick more than ``stall_s`` late); a shorter
+    lateness is not a stall."""
     b = Beats(0.2, tick_s=0.01, stall_s=0.05)
     b.beat("ws1", at=100.0)
-    for i in range(19):
-        b.tick(100.0 + 0.01 * i)
-    assert b.silent_for("ws1", since=100.0, now=100.19) is None
-    b.tick(100.21)
-    assert b.silent_for("ws1", since=100.0, now=100.21) == pytest.approx(0.21)
-    b.tick(100.25)  # 40 ms after the last tick: within tick + stall, not a stall
+    for i in range(11):
+        b.tick(100.0 + 0.01 * i)  # listening up to 100.10
+    b.tick(100.14)  # 40 ms after the last tick: within tick + stall, not a stall
     assert b.stalls == 0
-    b.tick(100.9)  # 650 ms: a stall; silence counts from here
+    b.tick(100.9)  # 760 ms: a stall; deaf from 100.15, when this tick was due
     assert b.stalls == 1
-    assert b.silent_for("ws1", since=100.0, now=100.9) is None
-    for i in range(1, 22):
+    assert b.silent_for("ws1", since=100.0, now=100.9) is None  # 0.9 s, 0.15 s of it heard
+    for i in range(1, 6):
         b.tick(100.9 + 0.01 * i)
-    assert b.stalls == 1
-    assert b.silent_for("ws1", since=100.0, now=101.05) is None
-    assert b.silent_for("ws1", since=100.0, now=101.11) == pytest.approx(1.11)
-    assert b.silent_for("viewer", since=100.0, now=101.11) is None  # never beat
-    assert b.silent_for("ws1", since=100.5, now=101.11) is None  # silent before `since`
+    assert b.silent_for("ws1", since=100.0, now=100.94) is None  # 0.19 s listening
+    assert b.silent_for("ws1", since=100.0, now=100.96) == pytest.approx(0.96)  # 0.21 s
+    assert b.silent_for("viewer", since=100.0, now=100.96) is None  # never beat
+    assert b.silent_for("ws1", since=100.5, now=100.96) is None  # silent before `since`
     b.forget("ws1", gone_at=100.0)
     assert b.last("ws1") is None
     b.beat("ws1", at=102.0)
     b.forget("ws1", gone_at=101.5)  # a later session of the name beat since: kept
     assert b.last("ws1") == 102.0
+
+
+def test_a_receiver_always_late_still_judges_silence() -> None:
+    """The stall rule cannot blind the judge: a receiver whose every tick is a stall (90 ms
+    late at a 10 ms tick) still finds a silent client, once it has listened for the timeout
+    (10 ms a tick): 0.2 s of listening by the 20th stall."""
+    b = Beats(0.2, tick_s=0.01, stall_s=0.05)
+    b.beat("ws1", at=0.0)
+    b.tick(0.0)
+    t = 0.0
+    while b.silent_for("ws1", since=0.0, now=t) is None:
+        t = round(t + 0.1, 9)
+        b.tick(t)
+        assert t < 3.0, "never judged"
+    assert b.stalls == pytest.approx(t / 0.1)
+    assert b.listening.silence(0.0, t) == pytest.approx(0.2, abs=0.011)
+    assert 2.0 <= t <= 2.2  # the timeout plus the 90 % of the time it was deaf

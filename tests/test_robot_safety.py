@@ -206,6 +206,48 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
     assert {m.arbitration_id - 0x200 for m in qs} == {homed.node(n) for n in JOINTS}
 
 
+def _hold_the_gil(seconds: float) -> float:
+    """Stall this whole process (every Python thread: the control loop, the bus's receive
+    thread, the in-process drives) for at least ``seconds`` with one C call that never
+    releases the GIL (scaled from a short one, again longer if it fell short: the other
+    threads' turns between the calls make a first estimate long); returns how long it held."""
+    n = 200_000
+    per_item = math.inf
+    for _ in range(5):
+        t0 = time.monotonic()
+        sum(range(n))
+        per_item = min(per_item, max((time.monotonic() - t0) / n, 1e-10))
+    target = seconds
+    held = 0.0
+    for _ in range(4):
+        t0 = time.monotonic()
+        sum(range(int(target / per_item)))
+        held = time.monotonic() - t0
+        if held >= seconds:
+            break
+        target *= 1.2 * seconds / held
+    return held
+
+
+def test_4_the_services_own_stall_is_not_a_drive_silence(channel: str, tmp_path: Path) -> None:
+    """The CI failure of the hil suite: the robot service starved for 0.6 s at start-up read
+    the drives' queued heartbeats only after its loop had judged them silent. A stall of the
+    service itself (here the GIL held for longer than 3 heartbeat periods, shorter than the
+    drives' master timeout) is deaf time, not the drives' silence: the robot stays enabled.
+    A drive really silent still faults (the test above)."""
+    with Rig(channel, tmp_path, drive__master_timeout_ms=3000) as rig:
+        rig.enable_and_home()
+        limit = HEARTBEAT_LOSS_PERIODS * rig.config.drive.heartbeat_ms / 1000.0
+        stalls = rig.c.listening.stalls
+        held = _hold_the_gil(2 * limit)
+        assert held > limit + rig.c.listening.stall_s, held  # the stall really was one
+        assert held < rig.config.drive.master_timeout_ms / 1000.0 - 0.5, held
+        time.sleep(4 * limit)  # the loop judges again, the heartbeats come again
+        assert rig.c.listening.stalls > stalls
+        assert rig.c.mode is RobotMode.ENABLED, rig.c.state().faults
+        assert all(rig.world.truth(j).state is ENABLED for j in JOINTS)
+
+
 # 5 ---------------------------------------------------------------------------------------------
 def test_5_master_silent_drives_quick_stop_by_heartbeat_consumer(homed: Rig) -> None:
     # Enabled and holding: nothing but the drives' heartbeat consumer can stop them.

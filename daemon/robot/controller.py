@@ -2,7 +2,8 @@
 
 One loop thread runs at a fixed rate (``loop.rate_hz``). Each cycle it
 
-1. checks every drive's heartbeat (silent for 3 periods → FAULT, safety 4) and 402 state (a
+1. checks every drive's heartbeat (silent for 3 periods → FAULT, safety 4; the loop's own
+   stalls are not counted, ``protocol.presence.Listening``) and 402 state (a
    drive in FAULT, or one that left OPERATION ENABLED on its own → FAULT, safety 7),
 2. advances the active trajectory (velocity/acceleration-limited, safety 2; held when the
    commanding client's watchdog expires, safety 6) and checks each step against the limits,
@@ -71,7 +72,7 @@ from protocol.messages import (
     RobotMode,
     RobotState,
 )
-from protocol.presence import Beats
+from protocol.presence import Beats, Listening
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +153,10 @@ class RobotController:
         # the motion dead-man (safety 15): each client's last liveness beat (written from
         # zenoh's thread without the lock: one dict store), judged on the loop's ticks
         self._deadman_s = config.access.deadman_timeout_ms / 1000.0
-        self.beats = Beats(self._deadman_s, tick_s=self._period)
+        # the loop's own stalls, which neither the beats nor the drives' heartbeats are
+        # judged over: what arrived meanwhile may still wait in a receive queue
+        self.listening = Listening(tick_s=self._period)
+        self.beats = Beats(self._deadman_s, tick_s=self._period, listening=self.listening)
         self._hb_period = config.drive.master_heartbeat_ms / 1000.0
         self._last_step: tuple[np.ndarray, float] | None = None
         self.on_state: Callable[[RobotState], None] | None = None
@@ -335,7 +339,7 @@ class RobotController:
                 self._stop_evt.wait(delay)
 
     def _cycle(self, now: float) -> None:
-        self.beats.tick(now)
+        self.listening.tick(now)
         with self._lock:
             mode = self._mode
             if mode is not RobotMode.STARTING:
@@ -364,7 +368,9 @@ class RobotController:
         limit = HEARTBEAT_LOSS_PERIODS * self.config.drive.heartbeat_ms / 1000.0
         for ax in self.axes:
             age = ax.drive.heartbeat_age(now)
-            if age is None or age > limit:
+            # silence over the loop's own stalls is not the drive's (Listening): a heartbeat
+            # that came while the service was starved may still wait in the bus's queue
+            if age is None or (age > limit and self.listening.silence(now - age, now) > limit):
                 if self._mode is not RobotMode.FAULT or not self._has_fault(ax.name, "silent"):
                     self._fault(
                         ax.name,
