@@ -28,7 +28,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 import zenoh
 from pydantic import BaseModel
@@ -48,6 +48,9 @@ from protocol.messages import ErrorReply
 log = logging.getLogger(__name__)
 
 QUEUE_DEPTH = 32
+_Queries: TypeAlias = "queue.Queue[zenoh.Query | None]"
+"""A worker's queries; ``None`` tells it to end (its thread blocks on the queue, no polling:
+twelve workers waking ten times a second cost a tenth of the hil guest's CPU)."""
 _CACHE = 256
 
 
@@ -94,7 +97,8 @@ class CommandServer:
         self._stop = threading.Event()
         self._queryables: list[zenoh.Queryable[Any]] = []
         self._threads: list[threading.Thread] = []
-        self._busy_q: queue.Queue[zenoh.Query] = queue.Queue()
+        self._busy_q: _Queries = queue.Queue()
+        self._queues: list[_Queries] = [self._busy_q]
         self._decoded: dict[tuple[str, bytes | None, str], BaseModel] = {}
         self.arrivals: dict[str, float] = {}
         """Wall time at which the last query for each key arrived (for latency measurements)."""
@@ -109,7 +113,8 @@ class CommandServer:
                 t.start()
                 self._threads.append(t)
                 continue
-            q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=cmd.queue_depth)
+            q: _Queries = queue.Queue(maxsize=cmd.queue_depth)
+            self._queues.append(q)
             self._queryables.append(
                 session.declare_queryable(cmd.key + "/*", self._enqueue(q), complete=True)
             )
@@ -157,7 +162,8 @@ class CommandServer:
                 self._on_error(key, err)
             self._reply_error(query, err)
 
-        q: queue.Queue[zenoh.Query] = queue.Queue(maxsize=QUEUE_DEPTH)
+        q: _Queries = queue.Queue(maxsize=QUEUE_DEPTH)
+        self._queues.append(q)
         enqueue = self._enqueue(q)
         names = {k[len(prefix):] for k in known if k.startswith(prefix)}
 
@@ -178,16 +184,12 @@ class CommandServer:
         t.start()
         self._threads.append(t)
 
-    def _drain(self, q: queue.Queue[zenoh.Query], serve: Callable[[zenoh.Query], None]) -> None:
-        while not self._stop.is_set():
-            try:
-                query = q.get(timeout=0.1)
-            except queue.Empty:
-                continue
+    def _drain(self, q: _Queries, serve: Callable[[zenoh.Query], None]) -> None:
+        while (query := q.get()) is not None:
             with query:
                 serve(query)
 
-    def _enqueue(self, q: queue.Queue[zenoh.Query]) -> Callable[[zenoh.Query], None]:
+    def _enqueue(self, q: _Queries) -> Callable[[zenoh.Query], None]:
         def put(query: zenoh.Query) -> None:
             self.arrivals[str(query.key_expr)] = time.time()
             try:
@@ -203,20 +205,12 @@ class CommandServer:
         query.reply_err(encode(body), encoding=encoding_of(ErrorReply))
 
     def _reject_busy(self) -> None:
-        while not self._stop.is_set():
-            try:
-                query = self._busy_q.get(timeout=0.1)
-            except queue.Empty:
-                continue
+        while (query := self._busy_q.get()) is not None:
             with query:
                 self._reply_error(query, BusyError("command queue full, try again"))
 
-    def _serve(self, cmd: Command, q: queue.Queue[zenoh.Query]) -> None:
-        while not self._stop.is_set():
-            try:
-                query = q.get(timeout=0.1)
-            except queue.Empty:
-                continue
+    def _serve(self, cmd: Command, q: _Queries) -> None:
+        while (query := q.get()) is not None:
             with query:
                 self._answer(cmd, query)
 
@@ -286,6 +280,11 @@ class CommandServer:
         self._stop.set()
         for qa in self._queryables:
             qa.undeclare()
+        for q in self._queues:
+            try:
+                q.put(None, timeout=2.0)  # after what is queued: those are still answered
+            except queue.Full:
+                log.warning("a command worker did not drain its queue in 2 s")
         for t in self._threads:
             t.join(timeout=2.0)
 

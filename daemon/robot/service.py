@@ -114,7 +114,12 @@ class RobotService:
         ctrl = RobotController(cfg, events)
         self.controller = ctrl
         self._stack.callback(ctrl.close)
-        ctrl.start()
+        # The commands are declared before the controller starts: the loop supervises the
+        # drives from its start, and the heavy part of start-up (building every command's
+        # request model, a full collection) must not compete with the bus's receive thread
+        # then (it once starved it of the drives' heartbeats for 0.9 s in the hil guest).
+        # Until the drives are read the robot is STARTING, and commands are refused; the state
+        # is published from when the drives are read.
         commands = self._commands(ctrl)
         server = CommandServer(session, commands, on_error=self._rejected,
                                limits=request_limits(cfg))
@@ -131,12 +136,6 @@ class RobotService:
             publisher_detection=True,
         )
         self._stack.callback(self._state_pub.undeclare)
-        t = threading.Thread(target=self._publish_state, name="state-pub", daemon=True)
-        t.start()
-        self._stack.callback(lambda: t.join(timeout=2.0))
-        self._stack.callback(self._stop.set)
-        token = session.liveliness().declare_token(self.keys.alive("robot"))
-        self._stack.callback(token.undeclare)
         # The dead-man: clients that declare alive/<client id> keep their motions alive only
         # while some session holds that token (protocol/presence.py).
         alive_sub = watch_presence(session, self.keys.alive_prefix, ctrl.client_gone)
@@ -144,10 +143,17 @@ class RobotService:
         # ... and only while their beats keep coming (a frozen client, a cut link: safety 15)
         beat_sub = watch_beats(session, self.keys.alive_prefix, ctrl.client_beat)
         self._stack.callback(beat_sub.undeclare)
+        token = session.liveliness().declare_token(self.keys.alive("robot"))
+        self._stack.callback(token.undeclare)
         # Long-lived objects out of the collector's way: a full collection over them pauses
         # every thread, the control loop included (the usual gc.freeze of real-time Python).
         gc.collect()
         gc.freeze()
+        ctrl.start()
+        t = threading.Thread(target=self._publish_state, name="state-pub", daemon=True)
+        t.start()
+        self._stack.callback(lambda: t.join(timeout=2.0))
+        self._stack.callback(self._stop.set)
         log.info(
             "robot service up: system %s, %d joints, zenoh listen %s connect %s",
             cfg.system.name,
