@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 import can
 import pytest
 
+from tests.hil.rig import raise_receive_buffer
+
 if TYPE_CHECKING:
     from tests.service_rig import ServiceRig
 
@@ -87,12 +89,17 @@ class BusRecorder(can.Listener):
     kernel's receive timestamp, moved to the monotonic clock).
 
     Its receive thread runs behind the senders by a few frames (more on a loaded machine), so a
-    test that asserts on what was sent calls :meth:`flush` first."""
+    test that asserts on what was sent calls :meth:`flush` first. On SocketCAN the kernel
+    drops what does not fit in the socket's receive buffer (the default holds about a second
+    of the hil suite's traffic; a starved test process once lost its flush marker that way in
+    CI): the buffer is raised to :data:`tests.hil.rig.RECORDER_RCVBUF` bytes."""
 
     def __init__(self, channel: str, interface: str = "virtual") -> None:
         self._interface = interface
         self._channel = channel
         self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        if interface == "socketcan":
+            raise_receive_buffer(self.bus)
         self.frames: list[tuple[float, can.Message]] = []
         self._lock = threading.Lock()
         self._marker_seen = threading.Condition(self._lock)
@@ -112,7 +119,7 @@ class BusRecorder(can.Listener):
                 t -= max(0.0, time.time() - msg.timestamp)
             self.frames.append((t, msg))
 
-    def flush(self, timeout_s: float = 5.0) -> None:
+    def flush(self, timeout_s: float = 15.0) -> None:
         """Return once every frame sent on the channel before this call has been recorded.
 
         Sends a marker from a second bus on the channel and waits for it to come out of the
@@ -130,8 +137,19 @@ class BusRecorder(can.Listener):
         )
         self._marker_bus.send(marker)
         with self._lock:
-            if not self._marker_seen.wait_for(lambda: self._markers_seen >= seq, timeout_s):
-                raise TimeoutError(f"bus recorder: flush marker {seq} not seen in {timeout_s} s")
+            seen = self._marker_seen.wait_for(
+                lambda: self._markers_seen >= seq or self.notifier.exception is not None,
+                timeout_s,
+            )
+        if self.notifier.exception is not None:
+            raise RuntimeError(
+                f"bus recorder: its receive thread failed: {self.notifier.exception!r}"
+            ) from self.notifier.exception
+        if not seen:
+            raise TimeoutError(
+                f"bus recorder: flush marker {seq} not seen in {timeout_s} s (a receive thread "
+                f"starved that long, or a receive buffer that overflowed and lost frames)"
+            )
 
     def since(self, t0: float, cob_id: int | None = None) -> list[tuple[float, can.Message]]:
         with self._lock:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Mapping
 from typing import Any
@@ -82,6 +83,14 @@ def main(argv: list[str] | None = None) -> None:
         "--control", action="store_true", help="serve truth and fault injection on stdin/stdout"
     )
     args = parser.parse_args(argv)
+    # A drive is hardware with a processor of its own; here it shares the guest's one CPU with
+    # the robot service (nice -10) and the test process. At the same priority as the service it
+    # is not the one starved: its reactions are what the tests time.
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) > -10:
+            os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:  # not root: as it is
+        pass
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(name)s %(message)s", stream=sys.stderr
     )

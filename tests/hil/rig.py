@@ -152,6 +152,23 @@ class Candump:
                 asc.on_message_received(msg)
 
 
+#: The recorder's SocketCAN receive buffer: 16 MiB, about 20,000 frames (each takes about 800
+#: bytes of kernel memory), over a minute of the hil suite's traffic.
+RECORDER_RCVBUF = 16 << 20
+_SO_RCVBUFFORCE = 33  # Linux: SO_RCVBUF beyond net.core.rmem_max, for root (the hil guest)
+
+
+def raise_receive_buffer(bus: can.BusABC) -> None:
+    """Raise a SocketCAN bus's receive buffer to :data:`RECORDER_RCVBUF` (other buses: nothing)."""
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, RECORDER_RCVBUF)
+    except PermissionError:  # not root: as far as rmem_max lets
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECORDER_RCVBUF)
+
+
 class Capture(can.Listener):
     """The frames the tests assert on, kept in memory (kernel filter: ``ASSERTED_FRAMES``), and
     the full candump-style capture of the same span (:class:`Candump`) in ``path``."""
@@ -162,6 +179,7 @@ class Capture(can.Listener):
         self.channel = channel
         self.dump = Candump(path, channel)
         self.bus = can.Bus(interface="socketcan", channel=channel, can_filters=ASSERTED_FRAMES)
+        raise_receive_buffer(self.bus)
         self._frames: dict[int, list[can.Message]] = {}
         self._lock = threading.Lock()
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)

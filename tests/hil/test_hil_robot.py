@@ -25,7 +25,7 @@ from daemon.robot.controller import HEARTBEAT_LOSS_PERIODS, RobotController
 from daemon.robot.events import EventSink
 from drivers.cia402 import State
 from protocol.client import RobotClient
-from protocol.errors import NotRunningError
+from protocol.errors import FaultError, NotRunningError
 from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
 from tests.conftest import free_port
@@ -57,6 +57,16 @@ STOPPED_STATES = (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED)
 GOAL_DEG_MM = (5.0, -3.0, 10.0, 12.0)
 def q_of(deg_mm: tuple[float, float, float, float]) -> list[float]:
     return [math.radians(deg_mm[0]), math.radians(deg_mm[1]), math.radians(deg_mm[2]), deg_mm[3]]
+
+
+def heartbeat_gaps(capture: Capture) -> str:
+    """The longest gap between two heartbeats of each drive on the wire (kernel times)."""
+    parts = []
+    for n in NODES:
+        t = [m.timestamp for m in capture.select(0x700 + n)]
+        gap = max((b - a for a, b in itertools.pairwise(t)), default=math.nan)
+        parts.append(f"node {n} {gap * 1e3:.0f} ms over {len(t)} heartbeats")
+    return "longest heartbeat gaps on the wire: " + ", ".join(parts)
 
 
 def hil_config(tmp_path: Path, **overrides: Any) -> RobotConfig:
@@ -166,9 +176,14 @@ def test_drive_process_killed_faults_within_bound(
         detect_s = faults[0].wall_time - last_hb.timestamp
         cfg = ctrl.config
         bound_s = HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 + 1.0 / cfg.loop.rate_hz
+        # the documented rule (protocol.presence.Listening): plus the time the controller's
+        # own loop was stalled meanwhile, which is not the drive's silence
+        to_mono = time.monotonic() - time.time()
+        deaf_s = ctrl.listening.deaf(last_hb.timestamp + to_mono, faults[0].wall_time + to_mono)
         print(f"drive loss detected {detect_s * 1e3:.1f} ms after its last heartbeat "
-              f"(bound {bound_s * 1e3:.0f} ms + {allowance})")  # fmt: skip
-        assert detect_s <= bound_s + allowance.s
+              f"(bound {bound_s * 1e3:.0f} ms + the loop's stalls {deaf_s * 1e3:.0f} ms "
+              f"+ {allowance})")  # fmt: skip
+        assert detect_s <= bound_s + deaf_s + allowance.s
         # never before 3 heartbeat periods (a slow drive is not a dead one)
         assert detect_s >= HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 - 0.005
         t_fault = faults[0].wall_time
@@ -203,7 +218,10 @@ def test_service_killed_drives_quick_stop_by_their_heartbeat_consumer(
                     return False
 
             wait_for(up, timeout_s=240.0, what="robot service DISABLED")
-            robot.enable()
+            try:
+                robot.enable()
+            except FaultError as exc:  # say whether the wire was silent or the service deaf
+                raise AssertionError(f"{exc}; {heartbeat_gaps(capture)}") from exc
             homing = robot.home().move_id
             assert homing is not None
             robot.wait_motion(homing, timeout_s=30.0)
