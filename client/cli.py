@@ -498,6 +498,98 @@ def robot_take_control(
         _fail(exc)
 
 
+@robot_app.command("check")
+def robot_check(
+    config: Annotated[Path, typer.Option("--config", "-c", help="Robot config (TOML).")],
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object.")] = False,
+) -> None:
+    """Every configured drive against the configuration, without enabling anything: its
+    identity (0x1000, 0x1018) and the limit objects the robot service verifies at enable
+    (0x607D software limits, 0x607F, 0x6065/0x6066 following error, 0x6085 quick-stop
+    deceleration, 0x605A/0x605E/0x6007 reactions, 0x1016/0x1017 heartbeats), each difference
+    marked LOOSER (the drive would let more happen, or stop later) or tighter. SDO reads only.
+
+    Exit 1 on an identity difference or an unreadable drive, and on any limit difference
+    when the service does not write the limits itself (``drive.configure_on_start = false``:
+    it would refuse to enable). With ``configure_on_start`` the differences are what the
+    service writes at start-up (and reads back at every enable). Run it with the robot
+    service stopped: its SDO traffic would meet the service's."""
+    import json as _json
+
+    import can
+
+    from daemon.robot.controller import build_axes, check_drives
+    from drivers.can_bus import open_network
+    from drivers.drive_api import DriveContext
+    from drivers.errors import DriverError
+
+    cfg = _load(config, sim=False)
+    heard: list[str] = []  # EMCY and library errors meanwhile: reported, never acted on
+
+    def on_emcy(drive: Any, code: int, register: int) -> None:
+        heard.append(f"{drive.name}: EMCY 0x{code:04X} (register 0x{register:02X})")
+
+    def on_error(where: str, exc: BaseException) -> None:
+        heard.append(f"{where}: {type(exc).__name__}: {exc}")
+
+    try:
+        net = open_network(cfg.can.interface, cfg.can.channel, cfg.can.bitrate, on_error)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        error(f"{cfg.can.interface}:{cfg.can.channel}: {exc}")
+        raise typer.Exit(2) from None
+    try:
+        ctx = DriveContext(network=net, on_emcy=on_emcy, on_error=on_error,
+                           poll_period_s=1.0 / cfg.loop.rate_hz,
+                           request_timeout_s=cfg.can.sdo_timeout_s)
+        try:
+            axes = build_axes(cfg, ctx)
+        except (DriverError, OSError, ValueError) as exc:
+            error(f"opening the drives: {exc}")
+            raise typer.Exit(2) from None
+        try:
+            checks = check_drives(cfg, axes)
+        finally:
+            for ax in axes:
+                ax.drive.detach()
+    finally:
+        net.disconnect()
+    writes = cfg.drive.configure_on_start
+    problems = [f"joint {c.joint} (node {c.node_id}): {line}"
+                for c in checks for line in ([c.error] if c.error else c.identity)]
+    if not writes:
+        problems += [f"joint {c.joint} (node {c.node_id}): {d.line}"
+                     f"{' (LOOSER)' if d.looser else ''}" for c in checks for d in c.limits]
+    if as_json:
+        print(_json.dumps({"config": str(config), "configure_on_start": writes,
+                           "drives": [c.to_json() for c in checks], "problems": problems,
+                           "heard": heard}, indent=1))
+    else:
+        identities = {j.name: j.identity for j in cfg.joints}
+        for c in checks:
+            head = f"joint {c.joint} (node {c.node_id}): "
+            if c.error:
+                error(head + c.error)
+                continue
+            for line in c.identity:
+                error(head + line)
+            if not c.identity:
+                plain(head + ("identity as configured" if identities[c.joint] is not None
+                              else "identity not configured"))
+            for d in c.limits:
+                mark = "LOOSER" if d.looser else "tighter"
+                line = f"{head}{d.line} ({mark})"
+                if writes:
+                    plain(line + ": the service writes the configured value at start-up")
+                else:
+                    error(line)
+            if not c.limits:
+                plain(head + "limits as configured")
+        for h in heard:
+            warning(f"heard meanwhile: {h}")
+    if problems:
+        raise typer.Exit(1)
+
+
 @robot_app.command("scan-bus")
 def robot_scan_bus(
     interface: Annotated[str | None, typer.Option(

@@ -81,12 +81,56 @@ class DriveLimits:
     producer_heartbeat_ms: int  # 0x1017
 
     def mismatches(self, expected: DriveLimits) -> list[str]:
+        return [d.line for d in self.differences(expected)]
+
+    def differences(self, expected: DriveLimits) -> list[LimitDifference]:
+        """Every object whose drive value differs from ``expected``, each judged looser
+        (the drive would let more happen, or stop later or less) or not."""
         out = []
         for name, obj in LIMIT_OBJECTS.items():
             got, want = getattr(self, name), getattr(expected, name)
             if got != want:
-                out.append(f"{name} ({obj}) is {got}, configured {want}")
+                out.append(LimitDifference(name, obj, got, want, _looser(name, got, want)))
         return out
+
+
+@dataclass(frozen=True)
+class LimitDifference:
+    """One drive object that differs from the configuration (``got`` on the drive)."""
+
+    name: str
+    obj: str
+    got: int
+    want: int
+    looser: bool
+
+    @property
+    def line(self) -> str:
+        return f"{self.name} ({self.obj}) is {self.got}, configured {self.want}"
+
+
+#: 0x6065 at this value switches the following-error check off (CiA 402).
+FOLLOWING_ERROR_OFF = 0xFFFFFFFF
+
+
+def _looser(name: str, got: int, want: int) -> bool:
+    """Whether a drive value ``got`` other than ``want`` weakens a safety limit. Option codes
+    (quick stop, fault reaction, abort connection) and anything unknown: any other value is
+    taken as looser, since their meanings are the vendor's."""
+    if name == "software_limit_min":
+        return got < want
+    if name in ("software_limit_max", "max_profile_velocity", "following_error_timeout_ms"):
+        return got > want
+    if name == "following_error_window":
+        return got > want or got == FOLLOWING_ERROR_OFF
+    if name == "quick_stop_deceleration":
+        return got < want  # a gentler stop takes longer and further
+    if name == "consumer_heartbeat":  # master id << 16 | time: another master, off, or later
+        g_id, g_ms, w_id, w_ms = got >> 16, got & 0xFFFF, want >> 16, want & 0xFFFF
+        return g_id != w_id or g_ms == 0 or g_ms > w_ms
+    if name == "producer_heartbeat_ms":  # the master notices a dead drive later, or never
+        return got == 0 or got > want
+    return True
 
 
 #: Field of :class:`DriveLimits` → (index, subindex or None for a plain variable).

@@ -50,7 +50,13 @@ from drivers.axis import Axis
 from drivers.can_bus import SupervisedNetwork, open_network
 from drivers.cia402 import Controlword, Mode, State, TransitionRefusedError
 from drivers.drive import DriveLimits, DriveSetup
-from drivers.drive_api import Drive, DriveContext, JointDrive, identity_differences
+from drivers.drive_api import (
+    Drive,
+    DriveContext,
+    JointDrive,
+    LimitDifference,
+    identity_differences,
+)
 from drivers.errors import DriverError, LimitMismatchError
 from drivers.transports import open_drive
 from protocol.errors import (
@@ -103,6 +109,24 @@ class Motion:
 
 
 @dataclass
+class DriveCheck:
+    """One drive in the commissioning check: its identity differences (lines), its limit
+    objects that differ from the configuration, or why it could not be read."""
+
+    joint: str
+    node_id: int
+    identity: list[str] = field(default_factory=list)
+    limits: list[LimitDifference] = field(default_factory=list)
+    error: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"joint": self.joint, "node_id": self.node_id, "identity": list(self.identity),
+                "limits": [{"object": d.obj, "name": d.name, "drive": d.got,
+                            "configured": d.want, "looser": d.looser} for d in self.limits],
+                "error": self.error}
+
+
+@dataclass
 class LoopStats:
     periods: deque[float] = field(default_factory=lambda: deque(maxlen=5000))
     overruns: int = 0
@@ -120,6 +144,88 @@ class LoopStats:
 
 class IdentityMismatchError(DriverError):
     """A drive is not the one its joint's configuration names (0x1000 / 0x1018)."""
+
+
+def _joint(config: RobotConfig, name: str) -> Any:
+    return next(j for j in config.joints if j.name == name)
+
+
+def build_axes(config: RobotConfig, ctx: DriveContext, eds: Path | None = None) -> list[Axis]:
+    """One :class:`Axis` per configured joint, its drive opened by its transport on ``ctx``
+    (nothing is sent to the drive)."""
+    axes = []
+    for j in config.joints:
+        drive = open_drive(
+            j.transport,
+            JointDrive(j.node_id, eds if eds is not None else j.eds, j.name, j.serial_port),
+            ctx,
+        )
+        axes.append(
+            Axis(
+                name=j.name,
+                unit=j.unit,
+                counts_per_unit=j.counts_per_unit,
+                lower=j.lower,
+                upper=j.upper,
+                max_velocity=j.max_velocity,
+                max_accel=j.max_accel,
+                display_factor=1.0 / j.to_internal,
+                drive=drive,
+            )
+        )
+    return axes
+
+
+def expected_limits(config: RobotConfig, ax: Axis) -> DriveLimits:
+    """The drive-side limits the service writes at start-up and verifies at every enable
+    (safety 3), in the drive's units."""
+    j = _joint(config, ax.name)
+    d = config.drive
+    margin = j.drive_limit_margin * j.to_internal
+    return DriveLimits(
+        software_limit_min=ax.to_counts(ax.lower - margin),
+        software_limit_max=ax.to_counts(ax.upper + margin),
+        # drive-side backstops above the trajectory limits the master shapes motion with:
+        # room for the CSP follower to catch up after a late SYNC
+        max_profile_velocity=max(
+            1, round(ax.max_velocity * ax.counts_per_unit * DRIVE_V_MARGIN)
+        ),
+        following_error_window=max(
+            1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)
+        ),
+        following_error_timeout_ms=d.following_error_timeout_ms,
+        quick_stop_deceleration=max(1, round(ax.max_accel * 4 * ax.counts_per_unit)),
+        quick_stop_option=d.quick_stop_option,
+        fault_reaction_option=d.fault_reaction_option,
+        abort_connection_option=d.abort_connection_option,
+        consumer_heartbeat=(config.can.master_node_id << 16) | d.master_timeout_ms,
+        producer_heartbeat_ms=d.heartbeat_ms,
+    )
+
+
+def identity_lines(config: RobotConfig, ax: Axis) -> list[str]:
+    """One line per identity field of ``ax``'s drive that differs from its joint's
+    ``identity`` setting (none without one). Raises what the SDO reads raise."""
+    want = _joint(config, ax.name).identity
+    if want is None:
+        return []
+    return [f"{label} is 0x{got or 0:08X} on the drive, 0x{expected:08X} in the configuration"
+            for label, got, expected in identity_differences(ax.drive.read_identity(), want)]
+
+
+def check_drives(config: RobotConfig, axes: list[Axis]) -> list[DriveCheck]:
+    """The commissioning check (``trusbot robot check``): each drive's identity and the
+    limit objects verified at enable against the configuration, by SDO reads only."""
+    out = []
+    for ax in axes:
+        try:
+            ident = identity_lines(config, ax)
+            limits = ax.drive.read_limits().differences(expected_limits(config, ax))
+        except DriverError as exc:
+            out.append(DriveCheck(ax.name, ax.drive.node_id, error=str(exc)))
+            continue
+        out.append(DriveCheck(ax.name, ax.drive.node_id, ident, limits))
+    return out
 
 
 class RobotController:
@@ -163,7 +269,6 @@ class RobotController:
         self.network = network or open_network(
             config.can.interface, config.can.channel, config.can.bitrate, self._library_error
         )
-        self.axes: list[Axis] = []
         ctx = DriveContext(
             network=self.network,
             on_emcy=self._on_emcy,
@@ -171,25 +276,7 @@ class RobotController:
             poll_period_s=self._period,
             request_timeout_s=config.can.sdo_timeout_s,
         )
-        for j in config.joints:
-            drive = open_drive(
-                j.transport,
-                JointDrive(j.node_id, eds if eds is not None else j.eds, j.name, j.serial_port),
-                ctx,
-            )
-            self.axes.append(
-                Axis(
-                    name=j.name,
-                    unit=j.unit,
-                    counts_per_unit=j.counts_per_unit,
-                    lower=j.lower,
-                    upper=j.upper,
-                    max_velocity=j.max_velocity,
-                    max_accel=j.max_accel,
-                    display_factor=1.0 / j.to_internal,
-                    drive=drive,
-                )
-            )
+        self.axes: list[Axis] = build_axes(config, ctx, eds)
         self.kinematics = robot_model_from_config(config)  # [kinematics] model: trus4 | arm6
         self._setpoint = np.zeros(len(self.axes))
         self._loop_thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
@@ -212,16 +299,8 @@ class RobotController:
         """One line per identity field of a drive that differs from its joint's
         ``identity`` setting: the joint, node, object and both values (nothing for joints
         without one). Raises what the SDO reads raise."""
-        out: list[str] = []
-        for ax in self.axes:
-            want = self._joint_cfg(ax.name).identity
-            if want is None:
-                continue
-            out += [f"joint {ax.name} (node {ax.drive.node_id}): {label} is 0x{got or 0:08X} "
-                    f"on the drive, 0x{expected:08X} in the configuration"
-                    for label, got, expected in
-                    identity_differences(ax.drive.read_identity(), want)]
-        return out
+        return [f"joint {ax.name} (node {ax.drive.node_id}): {line}"
+                for ax in self.axes for line in identity_lines(self.config, ax)]
 
     def _bring_up(self) -> None:
         wrong = self.identity_mismatches()  # before anything is written to any drive
@@ -253,28 +332,7 @@ class RobotController:
                 self._fault(ax.name, None, f"{ax.name}: drive is in FAULT at start-up")
 
     def expected_limits(self, ax: Axis) -> DriveLimits:
-        j = self._joint_cfg(ax.name)
-        d = self.config.drive
-        margin = j.drive_limit_margin * j.to_internal
-        return DriveLimits(
-            software_limit_min=ax.to_counts(ax.lower - margin),
-            software_limit_max=ax.to_counts(ax.upper + margin),
-            # drive-side backstops above the trajectory limits the master shapes motion with:
-            # room for the CSP follower to catch up after a late SYNC
-            max_profile_velocity=max(
-                1, round(ax.max_velocity * ax.counts_per_unit * DRIVE_V_MARGIN)
-            ),
-            following_error_window=max(
-                1, round(j.following_error_window * j.to_internal * ax.counts_per_unit)
-            ),
-            following_error_timeout_ms=d.following_error_timeout_ms,
-            quick_stop_deceleration=max(1, round(ax.max_accel * 4 * ax.counts_per_unit)),
-            quick_stop_option=d.quick_stop_option,
-            fault_reaction_option=d.fault_reaction_option,
-            abort_connection_option=d.abort_connection_option,
-            consumer_heartbeat=(self.config.can.master_node_id << 16) | d.master_timeout_ms,
-            producer_heartbeat_ms=d.heartbeat_ms,
-        )
+        return expected_limits(self.config, ax)
 
     def _setup_for(self, ax: Axis) -> DriveSetup:
         j = self._joint_cfg(ax.name)
@@ -289,7 +347,7 @@ class RobotController:
         )
 
     def _joint_cfg(self, name: str) -> Any:
-        return next(j for j in self.config.joints if j.name == name)
+        return _joint(self.config, name)
 
     def close(self) -> None:
         """Stop the loop (the drives then quick-stop through their heartbeat consumer) and close."""
