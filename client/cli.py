@@ -507,12 +507,15 @@ def robot_check(
     identity (0x1000, 0x1018) and the limit objects the robot service verifies at enable
     (0x607D software limits, 0x607F, 0x6065/0x6066 following error, 0x6085 quick-stop
     deceleration, 0x605A/0x605E/0x6007 reactions, 0x1016/0x1017 heartbeats), each difference
-    marked LOOSER (the drive would let more happen, or stop later) or tighter. SDO reads only.
+    marked LOOSER (the drive would let more happen, or stop later) or tighter, and its PDO
+    configuration (0x1400-/0x1600-, 0x1800-/0x1A00-) against what the controller reads. SDO
+    reads only.
 
-    Exit 1 on an identity difference or an unreadable drive, and on any limit difference
-    when the service does not write the limits itself (``drive.configure_on_start = false``:
-    it would refuse to enable). With ``configure_on_start`` the differences are what the
-    service writes at start-up (and reads back at every enable). Run it with the robot
+    Exit 1 on an identity difference or an unreadable drive, and on any limit or PDO
+    difference when the service does not configure the drives itself
+    (``drive.configure_on_start = false``: it would refuse to start or enable). With
+    ``configure_on_start`` the differences are what the service writes at start-up (and
+    reads back). Run it with the robot
     service stopped: its SDO traffic would meet the service's."""
     import json as _json
 
@@ -559,6 +562,8 @@ def robot_check(
     if not writes:
         problems += [f"joint {c.joint} (node {c.node_id}): {d.line}"
                      f"{' (LOOSER)' if d.looser else ''}" for c in checks for d in c.limits]
+        problems += [f"joint {c.joint} (node {c.node_id}): {line}"
+                     for c in checks for line in c.pdos]
     if as_json:
         print(_json.dumps({"config": str(config), "configure_on_start": writes,
                            "drives": [c.to_json() for c in checks], "problems": problems,
@@ -584,6 +589,13 @@ def robot_check(
                     error(line)
             if not c.limits:
                 plain(head + "limits as configured")
+            for line in c.pdos:
+                if writes:
+                    plain(f"{head}{line}: the service maps its PDOs at start-up")
+                else:
+                    error(head + line)
+            if not c.pdos:
+                plain(head + "PDOs as the controller reads them")
         for h in heard:
             warning(f"heard meanwhile: {h}")
     if problems:

@@ -53,6 +53,16 @@ RPDO1 = 0x200
 TPDO1 = 0x180
 TPDO2 = 0x280
 HEARTBEAT = 0x700
+#: The process data the controller needs, as CiA 301 configures it: (communication object,
+#: mapping object) -> (COB-ID base, transmission type, mapping entries index << 16 | sub << 8
+#: | bits). Every other PDO of the drive's EDS is disabled.
+PDO_LAYOUT: dict[tuple[int, int], tuple[int, int, tuple[int, ...]]] = {
+    (0x1400, 0x1600): (RPDO1, 255, (0x60400010, 0x607A0020)),
+    (0x1800, 0x1A00): (TPDO1, 1, (0x60410010, 0x60640020, 0x60610008)),
+    (0x1801, 0x1A01): (TPDO2, 1, (0x606C0020, 0x60F40020)),
+}
+PDO_INVALID = 0x80000000  # COB-ID bit 31: the PDO does not exist (disabled)
+
 _RPDO1 = struct.Struct("<Hi")
 _TPDO1 = struct.Struct("<Hib")
 _TPDO2 = struct.Struct("<ii")
@@ -196,6 +206,12 @@ class Cia402Drive(Cia402DriveBase):
             self.node.nmt.state = "PRE-OPERATIONAL"
             self._write_setup(setup)
             self._map_pdos()
+            wrong = self.pdo_differences()  # a drive may take a mapping and keep its own
+            if wrong:
+                raise DriverInitError(
+                    f"{self.name}: PDO configuration read back differs: " + "; ".join(wrong),
+                    self.node_id,
+                )
             self.node.nmt.state = "OPERATIONAL"
         except DriverError:
             raise
@@ -243,6 +259,36 @@ class Cia402Drive(Cia402DriveBase):
         rpdo.save()
         tpdo.save()
 
+    def pdo_differences(self) -> list[str]:
+        """The PDO configuration read back by SDO (0x1400-0x15FF/0x1600-, 0x1800-/0x1A00-, as
+        far as the drive's EDS has them) against :data:`PDO_LAYOUT`: one line per object
+        that differs, with both values."""
+        out: list[str] = []
+        for maps in (self.node.rpdo, self.node.tpdo):
+            for m in (maps.map or {}).values():
+                comm, mapping = m.com_record.od.index, m.map_array.od.index
+                cob = self._read_object(comm, 1)
+                want = PDO_LAYOUT.get((comm, mapping))
+                if want is None:
+                    if not cob & PDO_INVALID:
+                        out.append(f"0x{comm:04X}:1 COB-ID is 0x{cob:08X}: enabled, but the "
+                                   f"controller uses no such PDO")
+                    continue
+                base, trans, entries = want
+                if cob & PDO_INVALID or cob & 0x7FF != base + self.node_id:
+                    out.append(f"0x{comm:04X}:1 COB-ID is 0x{cob:08X}, the controller needs "
+                               f"0x{base + self.node_id:03X} enabled")
+                got_trans = self._read_object(comm, 2)
+                if got_trans != trans:
+                    out.append(f"0x{comm:04X}:2 transmission type is {got_trans}, the "
+                               f"controller needs {trans}")
+                n = self._read_object(mapping, 0)
+                got = tuple(self._read_object(mapping, k) for k in range(1, n + 1))
+                if got != entries:
+                    out.append(f"0x{mapping:04X} maps {_entries(got)}, the controller needs "
+                               f"{_entries(entries)}")
+        return out
+
     # ----------------------------------------------------------------- process data out
     def send_rpdo(self) -> None:
         """Send the current controlword and target (the loop calls this every cycle)."""
@@ -273,3 +319,8 @@ def open_can_drive(joint: JointDrive, ctx: DriveContext) -> Cia402Drive:
     """The ``can`` transport (``drivers.transports``): the joint's drive on ``ctx.network``."""
     return Cia402Drive(ctx.network, joint.node_id, joint.eds, joint.name, on_emcy=ctx.on_emcy,
                        sdo_timeout_s=ctx.request_timeout_s)
+
+
+def _entries(entries: tuple[int, ...]) -> str:
+    return "[" + ", ".join(
+        f"0x{e >> 16:04X}:{(e >> 8) & 0xFF} {e & 0xFF} bits" for e in entries) + "]"

@@ -244,6 +244,8 @@ class Drive(Protocol):
 
     def read_identity(self) -> dict[str, int]: ...
 
+    def pdo_differences(self) -> list[str]: ...
+
     def verify_limits(self, expected: DriveLimits) -> None: ...
 
     def send_rpdo(self) -> None: ...
@@ -351,6 +353,11 @@ class Cia402DriveBase(abc.ABC):
         """The drive's device type (0x1000) and identity object (0x1018 sub 1-4), by SDO."""
         return {name: self._read_object(index, sub) for name, (index, sub) in
                 IDENTITY_ADDRESSES.items()}
+
+    def pdo_differences(self) -> list[str]:
+        """The drive's process-data configuration read back against what the controller
+        needs, one line per object that differs. A transport without PDOs: none."""
+        return []
 
     def read_limits(self) -> DriveLimits:
         values = {

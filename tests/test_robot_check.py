@@ -157,3 +157,50 @@ def test_looser_is_judged_per_object() -> None:
 def test_a_missing_config_is_named(tmp_path: Path, bad: str) -> None:
     res = CliRunner().invoke(app, ["robot", "check", "--config", str(tmp_path / bad)])
     assert res.exit_code != 0 and bad in res.output
+
+
+def _remap(world: SimRobotWorld) -> None:
+    """As a vendor tool might leave a drive: rz's TPDO1 maps position demand (0x6062) where
+    the controller reads position actual (0x6064), and its RPDO2 is enabled."""
+    rz = world.drive("rz")
+    rz.set_od(0x1A00, 2, 0x60620020)
+    rz.set_od(0x1401, 1, 0x303)
+
+
+def test_a_pdo_mapped_otherwise_is_named(channel: str, tmp_path: Path) -> None:
+    with _configured_world(channel, tmp_path) as world:
+        _remap(world)
+        code, rep = _check(channel, tmp_path, configure_on_start=False)
+        written_code, _ = _check(channel, tmp_path, configure_on_start=True)
+    assert code == 1
+    by_joint = {d["joint"]: d for d in rep["drives"]}
+    assert by_joint["rz"]["pdos"] == [
+        "0x1401:1 COB-ID is 0x00000303: enabled, but the controller uses no such PDO",
+        "0x1A00 maps [0x6041:0 16 bits, 0x6062:0 32 bits, 0x6061:0 8 bits], the controller "
+        "needs [0x6041:0 16 bits, 0x6064:0 32 bits, 0x6061:0 8 bits]",
+    ]
+    assert all(by_joint[j]["pdos"] == [] for j in ("ry", "rx", "d"))
+    assert written_code == 0  # the service maps its PDOs itself at start-up
+
+
+def test_a_service_that_does_not_map_refuses_to_start_on_a_wrong_mapping(
+    channel: str, tmp_path: Path
+) -> None:
+    """configure_on_start = false: the service reads the PDO configuration back at start-up
+    and faults naming it, rather than decode another object as the position."""
+    with _configured_world(channel, tmp_path) as world:
+        _remap(world)
+        cfg = make_config(channel, tmp_path, drive__configure_on_start=False)
+        events = EventSink(AuditLog(tmp_path / "audit2.jsonl"))
+        ctrl = RobotController(cfg, events)
+        try:
+            ctrl.start()
+            wait_for(lambda: ctrl.mode is not RobotMode.STARTING, what="start-up")
+            assert ctrl.mode is RobotMode.FAULT
+            (fault,) = ctrl.state().faults
+            assert "rz: PDO configuration differs: 0x1401:1 COB-ID is 0x00000303" in (
+                fault.message)
+            assert "0x1A00 maps [0x6041:0 16 bits, 0x6062:0 32 bits" in fault.message
+        finally:
+            ctrl.close()
+            events.close()

@@ -117,13 +117,14 @@ class DriveCheck:
     node_id: int
     identity: list[str] = field(default_factory=list)
     limits: list[LimitDifference] = field(default_factory=list)
+    pdos: list[str] = field(default_factory=list)
     error: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"joint": self.joint, "node_id": self.node_id, "identity": list(self.identity),
                 "limits": [{"object": d.obj, "name": d.name, "drive": d.got,
                             "configured": d.want, "looser": d.looser} for d in self.limits],
-                "error": self.error}
+                "pdos": list(self.pdos), "error": self.error}
 
 
 @dataclass
@@ -214,17 +215,19 @@ def identity_lines(config: RobotConfig, ax: Axis) -> list[str]:
 
 
 def check_drives(config: RobotConfig, axes: list[Axis]) -> list[DriveCheck]:
-    """The commissioning check (``trusbot robot check``): each drive's identity and the
-    limit objects verified at enable against the configuration, by SDO reads only."""
+    """The commissioning check (``trusbot robot check``): each drive's identity, the limit
+    objects verified at enable and the PDO configuration the controller reads its process
+    data by, against the configuration, by SDO reads only."""
     out = []
     for ax in axes:
         try:
             ident = identity_lines(config, ax)
             limits = ax.drive.read_limits().differences(expected_limits(config, ax))
+            pdos = ax.drive.pdo_differences()
         except DriverError as exc:
             out.append(DriveCheck(ax.name, ax.drive.node_id, error=str(exc)))
             continue
-        out.append(DriveCheck(ax.name, ax.drive.node_id, ident, limits))
+        out.append(DriveCheck(ax.name, ax.drive.node_id, ident, limits, pdos))
     return out
 
 
@@ -315,7 +318,12 @@ class RobotController:
                 statusword=snap.statusword,
             )
             if self.config.drive.configure_on_start:
-                ax.drive.configure(self._setup_for(ax), timeout_s=2.0)
+                ax.drive.configure(self._setup_for(ax), timeout_s=2.0)  # reads the PDOs back
+            else:  # set by the site's own tool: the process data must still be what is read
+                wrong = ax.drive.pdo_differences()
+                if wrong:
+                    raise DriverError(f"{ax.name}: PDO configuration differs: "
+                                      + "; ".join(wrong))
         deadline = time.monotonic() + 2.0
         while any(ax.drive.feedback is None for ax in self.axes):
             if time.monotonic() > deadline:
