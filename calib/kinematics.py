@@ -367,7 +367,8 @@ class TrusKinematics:
             if best is None or cost < best_cost - 1e-12:
                 best, best_cost = picked, cost
         if best is None:
-            assert limits is not None
+            if limits is None:  # without limits every branch is feasible
+                raise RuntimeError("no IK branch, and no joint limits to blame")
             raise self._limit_error(branches, targets, qr is not None, limits)
         return np.array([best[0], best[1], best[2], d])
 
@@ -414,7 +415,8 @@ class TrusKinematics:
             sols.sort(key=lambda s: sum((s[j] - targets[j]) ** 2 for j in range(3)))
         sol = sols[0]
         j = cls._pick_branch(sol, targets, limits.lower[:3], limits.upper[:3])
-        assert isinstance(j, int), "no feasible IK solution, yet the preferred one is feasible"
+        if not isinstance(j, int):
+            raise RuntimeError("no feasible IK solution, yet the preferred one is feasible")
         return JointLimitError(
             JOINT_NAMES[j],
             float(sol[j]),

@@ -325,7 +325,8 @@ class Reconstructor:
             self._pix = np.ravel_multi_index((vs, us), shape_px)
             self._uv1 = np.stack([us, vs, np.ones_like(us)]).astype(np.float32)
             self._shape_px = shape_px
-        assert self._pix is not None and self._uv1 is not None
+        if self._pix is None or self._uv1 is None:  # set just above
+            raise RuntimeError("reconstruct: the pixel grid was not built")
         return self._pix, self._uv1
 
     def add(self, frame: ArrayLike, T_R_P: ArrayLike) -> int:

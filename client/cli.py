@@ -741,7 +741,9 @@ def robot_check_capture(
             error(f"--live {live}: {exc}")
             raise typer.Exit(2) from None
     else:
-        assert capture is not None
+        if capture is None:
+            error("give a capture FILE or --live INTERFACE:CHANNEL")
+            raise typer.Exit(2)
         try:
             frames = read_capture(capture)
         except (OSError, ValueError) as exc:
@@ -987,7 +989,9 @@ def calibrate_probe_cmd(
         _fail(exc)
         return
     _print_job_end(st)
-    assert st.result is not None
+    if st.result is None:
+        error(f"job {job_id} ended without a result")
+        raise typer.Exit(1)
     print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
     print_stored("probe", st.result)
 

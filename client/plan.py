@@ -427,7 +427,8 @@ class _Runner:
     def step(self, i: int, st: Any) -> dict[str, Any]:
         c = self.plan.client
         if isinstance(st, MoveStep):
-            assert self.robot_state is not None  # preflight
+            if self.robot_state is None:  # read by the preflight
+                raise WrongStateError("plan: no robot state before a move (preflight skipped)")
             q = st.q(self.robot_state)
             r = self.robot.move_joints(q, speed_scale=st.speed_scale, watchdog_s=5.0)
             if r.move_id is None:

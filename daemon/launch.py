@@ -91,11 +91,13 @@ def start_guidance(
     from simulators.probe_world import SimProbeWorld
 
     probe = world if world is not None else prepare_sim_probe(config)
-    assert isinstance(probe, SimProbeWorld | SimFixedProbeWorld)
+    if not isinstance(probe, SimProbeWorld | SimFixedProbeWorld):
+        raise TypeError(f"--sim needs a simulated probe world, got {type(probe).__name__}")
     stack.callback(probe.close)
     grabber = open_grabber("sim", render=probe.render, fps=config.guidance.grabber.fps)
     svc = stack.enter_context(GuidanceService(config, grabber, instance))
-    assert svc.session is not None
+    if svc.session is None:
+        raise RuntimeError("the guidance service came up without a zenoh session")
     probe.follow(svc.session, svc.keys)
     svc.sim_world = probe
     return svc

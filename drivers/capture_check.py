@@ -235,7 +235,8 @@ def check_capture(frames: Iterable[can.Message], expect: Expectations) -> Captur
     if rep.frames == 0:
         rep.problems.append("the capture has no frames")
         return rep
-    assert first is not None and last is not None
+    if first is None or last is None:  # frames > 0: both were set
+        raise RuntimeError("capture check: frames counted without timestamps")
     rep.span_s = last - first
     if rep.out_of_order:
         rep.problems.append(f"{rep.out_of_order} frames go back in time")

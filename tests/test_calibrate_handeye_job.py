@@ -258,7 +258,10 @@ def test_trus_jobs_are_refused_at_once_on_the_arm(
     assert ei.value.details == {"model": "arm6", "job": name}
     jobs_after = call(rig.session, K.guidance_cmd("jobs", ME), JobRequest(), JobsReply, 5.0)
     assert len(jobs_after.jobs) == len(jobs_before.jobs)
-    assert np.allclose(rig.world.true_joints(), q_before, atol=1e-9)
+    # "no joint moves": not by one encoder count (a previous test's motion may still be
+    # settling by far less, about 1e-7 rad; any commanded move is thousands of counts)
+    count = 1.0 / min(j.counts_per_unit for j in rig.config.joints)
+    assert np.allclose(rig.world.true_joints(), q_before, rtol=0.0, atol=count)
 
 
 def test_cli_moves_the_arm_joint_by_joint(rig: Arm6Rig) -> None:

@@ -186,7 +186,9 @@ def plan_poses(kinematics: TrusKinematics, limits: JointLimits, T_P_I: ArrayLike
         out = []
         for D in (depths if dual else (depth_mm,)):
             line = predict_line_px(T, T_PI, O_uv, scales[float(D)], n, d_mm)
-            assert line is not None  # visible lines are never parallel to the image
+            if line is None:  # visible lines are never parallel to the image
+                raise ProbeCalibrationError(
+                    f"planner: the plane's line at depth {float(D):g} mm is not in the image")
             out.append(LineObservation(T, (float(line[0][0]), float(line[0][1])),
                                        (float(line[1][0]), float(line[1][1])), float(D)))
         return out
@@ -222,7 +224,8 @@ def plan_poses(kinematics: TrusKinematics, limits: JointLimits, T_P_I: ArrayLike
         _, logdet = np.linalg.slogdet(stack)
         best = idx[int(np.argmax(logdet))]
         Jb = J_dual[best] if dual else J_single[best]
-        assert Jb is not None
+        if Jb is None:
+            raise ProbeCalibrationError("planner: the chosen candidate has no Jacobian")
         H = H + Jb.T @ Jb
         chosen.append(best)
     obs = [o for s, k in enumerate(chosen) for o in rows(Ts[k], s < n_dual)]

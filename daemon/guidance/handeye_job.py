@@ -213,7 +213,8 @@ class HandEyeCalibrationJob:
                          f"pose {i + 1}/{n} ({'fit' if i < n_fit else 'validation'})")
             t_rest = self._move(ctx, [float(x) for x in pose.q], req.speed_scale)
             f = self._frame(ctx, t_rest, depth)
-            assert f.info.joints is not None
+            if f.info.joints is None:
+                raise WrongStateError(f"pose {i + 1}: the frame has no joints paired with it")
             det = detect_blob(f.image)
             if det is None:
                 missed.append(i)

@@ -211,7 +211,8 @@ class GuidanceJobs:
                              f"frame {i + 1}/{len(steps)}, {recon.n_frames} pasted")
                 t = self._move(ctx, q, req.speed_scale)
                 f = self._frame_at_rest(ctx, t)
-                assert f.info.T_R_P is not None
+                if f.info.T_R_P is None:
+                    raise WrongStateError(f"frame {i + 1} has no robot pose paired with it")
                 recon.add(f.image, np.asarray(f.info.T_R_P))
                 poses.append(f.info.T_R_P)
         except (TrusbotError, JobCancelledError) as exc:

@@ -392,7 +392,8 @@ def with_coverage(vol: Volume, gj: GuidanceJobs, req: ScanRequest, q0: list[floa
     frames into the volume's own grid with the active probe calibration's sector mask."""
     cal = slice_calibration(gj.store, gj.current_depth())
     rec = Reconstructor(vol.grid, cal, method="nearest")
-    assert cal.mask is not None
+    if cal.mask is None:
+        raise WrongStateError("the active probe calibration has no sector mask")
     ones = np.full(cal.mask.shape, 1, np.uint8)
     for q in gj._sweep(q0, req.kind, req.start, req.stop, req.step):
         rec.add(ones, gj.kin.fk(np.asarray(q)))

@@ -333,9 +333,10 @@ class RobotController:
         for ax in self.axes:
             if ax.drive.state() not in (State.SWITCH_ON_DISABLED, State.FAULT):
                 ax.drive.transition_to(State.SWITCH_ON_DISABLED, timeout_s=1.0)
-            pos = ax.position()
-            assert pos is not None
-            ax.drive.target_counts = ax.drive.feedback.position_counts  # type: ignore[union-attr]
+            fb = ax.drive.feedback
+            if fb is None:
+                raise DriverError(f"{ax.name}: no process data")
+            ax.drive.target_counts = fb.position_counts
             if ax.drive.state() is State.FAULT:
                 self._fault(ax.name, None, f"{ax.name}: drive is in FAULT at start-up")
 
@@ -1132,7 +1133,8 @@ class RobotController:
                 time.sleep(0.005)
             for ax in self.axes:
                 fb = ax.drive.feedback
-                assert fb is not None
+                if fb is None:
+                    raise DriverError(f"{ax.name}: no process data after homing")
                 with self._lock:
                     ax.drive.command(int(Controlword.ENABLE_OPERATION), fb.position_counts)
                 ax.drive.set_mode(Mode.CYCLIC_SYNC_POSITION)

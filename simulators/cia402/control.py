@@ -62,7 +62,8 @@ def handle(
         return {"ok": False, "error": f"node {node!r} is not one of {sorted(drives)}"}
     try:
         if op == "power_cycle":
-            assert power_cycle is not None
+            if power_cycle is None:
+                return {"ok": False, "error": "this drive server cannot power-cycle"}
             power_cycle(node, req)
             drive = drives[node]
         elif op == "go_silent":

@@ -449,7 +449,8 @@ class SimDrive:
                 if own:
                     self._network.connect()
                 else:
-                    assert bus is not None
+                    if bus is None:
+                        raise SimDriveError("a drive without its own network needs a bus")
                     bus.attach(self)
                 self._apply_comm_params(time.monotonic())
                 self._boot(time.monotonic())
