@@ -175,15 +175,28 @@ def test_drive_process_killed_faults_within_bound(
         assert last_hb is not None
         detect_s = faults[0].wall_time - last_hb.timestamp
         cfg = ctrl.config
-        bound_s = HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 + 1.0 / cfg.loop.rate_hz
-        # the documented rule (protocol.presence.Listening): plus the time the controller's
-        # own loop was stalled meanwhile, which is not the drive's silence
+        limit_s = HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3
+        # The rule (protocol.presence.Listening), on the controller's clock: silent for the
+        # limit from when its receive thread took the last heartbeat, not counting the time
+        # its own loop was stalled (deaf), judged on the first tick after, which comes within
+        # a period plus the stall threshold (a later one is a stall). On the wire's clock add
+        # the receive thread's lag for that last heartbeat, measured, and one scheduling
+        # allowance for the fault's timestamp.
         to_mono = time.monotonic() - time.time()
-        deaf_s = ctrl.listening.deaf(last_hb.timestamp + to_mono, faults[0].wall_time + to_mono)
-        print(f"drive loss detected {detect_s * 1e3:.1f} ms after its last heartbeat "
-              f"(bound {bound_s * 1e3:.0f} ms + the loop's stalls {deaf_s * 1e3:.0f} ms "
-              f"+ {allowance})")  # fmt: skip
-        assert detect_s <= bound_s + deaf_s + allowance.s
+        rx = next(ax for ax in ctrl.axes if ax.name == "rx")
+        now = time.monotonic()
+        age = rx.drive.heartbeat_age(now)
+        assert age is not None
+        heard_mono = now - age
+        lag_s = heard_mono - (last_hb.timestamp + to_mono)
+        deaf_s = ctrl.listening.deaf(heard_mono, faults[0].wall_time + to_mono)
+        tick_s = 1.0 / cfg.loop.rate_hz + ctrl.listening.stall_s
+        bound_s = lag_s + limit_s + deaf_s + tick_s + allowance.s
+        print(f"drive loss detected {detect_s * 1e3:.1f} ms after its last heartbeat on the "
+              f"wire (bound {bound_s * 1e3:.0f} ms: receive lag {lag_s * 1e3:.0f} + limit "
+              f"{limit_s * 1e3:.0f} + the loop's stalls {deaf_s * 1e3:.0f} + a late tick "
+              f"{tick_s * 1e3:.0f} + {allowance})")  # fmt: skip
+        assert detect_s <= bound_s
         # never before 3 heartbeat periods (a slow drive is not a dead one)
         assert detect_s >= HEARTBEAT_LOSS_PERIODS * cfg.drive.heartbeat_ms / 1e3 - 0.005
         t_fault = faults[0].wall_time
