@@ -155,7 +155,12 @@ class Listening:
 
     def deaf(self, start: float, end: float) -> float:
         """The deaf time (s) within ``[start, end]``."""
-        return sum(max(0.0, min(b, end) - max(a, start)) for a, b in self._deaf)
+        total = 0.0
+        for a, b in reversed(self._deaf):  # in time order: stop at the first one before start
+            if b <= start:
+                break
+            total += max(0.0, min(b, end) - max(a, start))
+        return total
 
     def silence(self, last: float, now: float) -> float:
         """The silence (s) of a source last heard at ``last``: the time since, less the time
@@ -210,6 +215,8 @@ class Beats:
         later session of that name without presence), is left to its liveliness token."""
         last = self._last.get(client)
         if last is None or last < since - self.timeout_s:
+            return None
+        if now - last <= self.timeout_s:  # the common case, judged without the deaf time
             return None
         return now - last if self.listening.silence(last, now) > self.timeout_s else None
 
