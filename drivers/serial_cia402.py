@@ -345,16 +345,21 @@ class SerialCia402Drive(Cia402DriveBase):
         if slow:
             vel = self._poll_read(0x606C)
             ferr = self._poll_read(0x60F4)
+        state = _state_or_none(sw)
+        fault: tuple[int, int] | None = None
+        if state in _FAULT_STATES and self._last_state not in _FAULT_STATES:
+            # The error code is read before the fault state is published, so that whoever sees
+            # the drive in FAULT (the control loop's supervision) sees its code with it: a serial
+            # drive has no EMCY frame that could arrive first, as on CAN.
+            fault = (self._poll_read(0x603F), self._poll_read(0x1001))
+            self.last_emcy = fault[0]
         with self._lock:
             self._fb = (sw, pos, mode, t_req)
             if slow:
                 self._slow = (vel, ferr)
             self._last_ok = time.monotonic()
-        state = _state_or_none(sw)
-        if state in _FAULT_STATES and self._last_state not in _FAULT_STATES:
-            code = self._poll_read(0x603F)
-            register = self._poll_read(0x1001)
-            self.last_emcy = code
+        if fault is not None:
+            code, register = fault
             log.warning("%s: drive fault 0x%04X register 0x%02X", self.name, code, register)
             if self._on_emcy is not None:
                 self._on_emcy(self, code, register)

@@ -155,10 +155,15 @@ def test_enable_home_move_stop_over_can_and_serial(mixed: Mixed) -> None:
 
 def test_serial_drive_fault_latches_until_cleared(mixed: Mixed) -> None:
     mixed.enable_and_home()
+    # A slow link (20 ms an answer) widens the time between the poll that sees the FAULT state
+    # and the reads of its error code: whoever sees the state must see the code with it (CI
+    # once recorded the fault without its code).
+    mixed.serial.set_response_delay(0.02)
     mixed.serial.inject_fault(FAULT_INTERNAL)
     wait_for(lambda: mixed.ctrl.mode is RobotMode.FAULT, timeout_s=3.0, what="robot FAULT")
     st = mixed.ctrl.state()
-    assert any(f.code == FAULT_INTERNAL and f.source == "d" for f in st.faults), st.faults
+    d_faults = [f for f in st.faults if f.source == "d"]
+    assert d_faults and all(f.code == FAULT_INTERNAL for f in d_faults), st.faults
     assert st.joints[3].drive.emcy_code == FAULT_INTERNAL
     for name in CAN_JOINTS:  # all axes stop (safety 7)
         wait_for(
