@@ -156,7 +156,6 @@ def _summ(runs: list[dict[str, Any]], path: tuple[str, ...]) -> dict[str, float]
 
 def _online_job(seed: int) -> dict[str, Any]:
     """Run ``calibrate_handeye`` on the in-process simulated fixed-probe system (see above)."""
-    import socket
     import tempfile
     import tomllib
     from contextlib import ExitStack
@@ -179,11 +178,7 @@ def _online_job(seed: int) -> dict[str, Any]:
     from protocol.zenoh_config import ZenohSettings, open_session
     from simulators.fixed_probe_world import SimFixedProbeWorld
     from simulators.robot_world import SimRobotWorld
-
-    def port() -> int:
-        with socket.socket() as sk:
-            sk.bind(("127.0.0.1", 0))
-            return int(sk.getsockname()[1])
+    from tests.ports import free_port as port
 
     toml = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"
     data = parse_config(tomllib.loads(toml.read_text()), str(toml)).model_dump(mode="python")

@@ -55,11 +55,9 @@ QUICK_STOP = 0x0002
 
 
 def _free_port() -> int:
-    import socket
+    from tests.ports import free_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port()
 
 
 def _config(tmp: Path, channel: str, port: int, rate_hz: float = 100.0) -> RobotConfig:

@@ -69,11 +69,9 @@ FIELDS = ("client", "q", "T_R_P", "speed_scale", "watchdog_s", "needle_inserted"
 
 
 def _free_port() -> int:
-    import socket
+    from tests.ports import free_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port()
 
 
 def _pct(values: list[float], p: float) -> float:

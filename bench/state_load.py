@@ -82,16 +82,14 @@ def rpc_cpu_per_query(raw: bool, clients: int = 20, seconds: float = 5.0) -> flo
     :class:`daemon.rpc.CommandServer` with the robot service's ten commands (``state``
     answering cached bytes, as the robot's does), or (``raw``) a bare zenoh queryable that
     replies in its callback."""
-    import socket
 
     from daemon.rpc import Command, CommandServer, Encoded
     from protocol.keys import ROBOT_COMMANDS, Keys
     from protocol.messages import EmptyRequest
     from protocol.zenoh_config import ZenohSettings, open_session
+    from tests.ports import free_port
 
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{so.getsockname()[1]}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("sim")
     data = b"x" * 1500  # a state reply's size
     ctx = multiprocessing.get_context("spawn")

@@ -49,7 +49,7 @@ from protocol.client import RobotClient
 from protocol.keys import Keys
 from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
+from tests.ports import free_port
 from workstation.server import FRAME_KIND, unpack_binary
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -23,7 +23,7 @@ from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
 from simulators.fixed_probe_world import SimFixedProbeWorld
 from simulators.robot_world import SimRobotWorld
-from tests.conftest import free_port
+from tests.ports import free_port
 from tests.robot_rig import wait_for
 
 ARM6_TOML = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"

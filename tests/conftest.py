@@ -7,7 +7,6 @@ import compileall
 import gc
 import itertools
 import os
-import socket
 import threading
 import time
 from collections.abc import Generator, Iterator
@@ -18,6 +17,7 @@ import can
 import pytest
 
 from tests.hil.rig import raise_receive_buffer
+from tests.ports import free_port
 
 if TYPE_CHECKING:
     from tests.service_rig import ServiceRig
@@ -69,14 +69,9 @@ def channel() -> str:
     return f"t{os.getpid()}-{next(_counter)}"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def port() -> int:
+    """A TCP port no listener holds, outside the ephemeral range (:mod:`tests.ports`)."""
     return free_port()
 
 

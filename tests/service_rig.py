@@ -16,7 +16,8 @@ from protocol.client import RobotClient
 from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
 from simulators.robot_world import SimRobotWorld
-from tests.conftest import BusRecorder, free_port
+from tests.conftest import BusRecorder
+from tests.ports import free_port
 from tests.robot_rig import make_config, rpdo_frames, wait_for
 
 

@@ -27,7 +27,7 @@ from protocol.messages import (
 )
 from protocol.zenoh_config import ZenohSettings, open_session
 from simulators.robot_world import SimRobotWorld
-from tests.conftest import free_port
+from tests.ports import free_port
 from tests.robot_rig import make_config, wait_for
 
 TRUTH_GATES = {"what": "test", "passed": True, "failures": [], "checks": [],

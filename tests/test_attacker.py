@@ -13,7 +13,7 @@ from pathlib import Path
 from daemon.robot.service import RobotService
 from daemon.security.init import init_security
 from simulators.robot_world import SimRobotWorld
-from tests.conftest import free_port
+from tests.ports import free_port
 from tests.robot_rig import make_config
 
 ATTACKER = Path(__file__).with_name("attacker.py")

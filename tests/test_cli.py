@@ -88,7 +88,7 @@ def test_bad_joint_arguments_name_the_field_and_move_nothing(
 
 
 def test_no_service_is_a_clear_error(tmp_path: Path) -> None:
-    from tests.conftest import free_port
+    from tests.ports import free_port
 
     res = CliRunner().invoke(app, ["robot", "status", "--connect",
                                    f"tcp/127.0.0.1:{free_port()}"])

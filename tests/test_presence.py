@@ -7,7 +7,7 @@ import time
 
 from protocol.presence import report_if_gone, still_held, watch_presence
 from protocol.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
+from tests.ports import free_port
 from tests.robot_rig import wait_for
 
 KEY = "trusbot/test/alive/ws1"

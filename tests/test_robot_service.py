@@ -27,7 +27,7 @@ from protocol.errors import (
 from protocol.keys import Keys
 from protocol.messages import ErrorReply, RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
+from tests.ports import free_port
 from tests.robot_rig import wait_for
 from tests.service_rig import ServiceRig, no_motion_since
 

@@ -47,7 +47,8 @@ from protocol.keys import ROBOT_COMMANDS, Keys
 from protocol.messages import RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session, zenoh_config
 from simulators.robot_world import SimRobotWorld
-from tests.conftest import BusRecorder, free_port
+from tests.conftest import BusRecorder
+from tests.ports import free_port
 from tests.robot_rig import make_config, rpdo_frames, wait_for
 
 KEYS = Keys("sim")

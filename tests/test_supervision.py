@@ -128,7 +128,7 @@ def test_up_runs_on_the_secure_layout(tmp_path: Path) -> None:
     reaches both services."""
     from daemon.security.init import init_security
     from protocol.keys import Keys
-    from tests.conftest import free_port
+    from tests.ports import free_port
 
     layout = init_security(
         tmp_path / "sec",

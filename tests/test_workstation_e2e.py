@@ -32,7 +32,7 @@ from protocol.client import GuidanceClient, RobotClient
 from protocol.keys import Keys
 from protocol.messages import CalibrationReply, CalibrationRequest, RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
+from tests.ports import free_port
 
 CHROMIUM = os.environ.get("TRUSBOT_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

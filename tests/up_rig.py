@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from daemon.config import default_sim_text
-from tests.conftest import free_port
+from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 """The checkout these tests belong to: ``up`` runs its code (PYTHONPATH), whatever the venv."""

@@ -28,7 +28,6 @@ from protocol.client import RobotClient
 from protocol.errors import FaultError, NotRunningError
 from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
-from tests.conftest import free_port
 from tests.hil.rig import (
     DRIVE_TICK_HZ,
     EMCY_HEARTBEAT,
@@ -47,6 +46,7 @@ from tests.hil.rig import (
     tpdo1_state,
     wait_for,
 )
+from tests.ports import free_port
 from tests.robot_rig import make_config
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(900)]
