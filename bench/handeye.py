@@ -175,6 +175,7 @@ def _online_job(seed: int) -> dict[str, Any]:
         JobState,
         RobotMode,
     )
+    from protocol.results import HandEyeCalibrationResult
     from protocol.zenoh_config import ZenohSettings, open_session
     from simulators.fixed_probe_world import SimFixedProbeWorld
     from simulators.robot_world import SimRobotWorld
@@ -225,10 +226,12 @@ def _online_job(seed: int) -> dict[str, Any]:
                 break
             time.sleep(0.2)
         duration = time.monotonic() - t0
-        if st.progress.state is not JobState.DONE or st.result is None:
+        if st.progress.state is not JobState.DONE or not isinstance(
+                st.result, HandEyeCalibrationResult):
             raise RuntimeError(f"calibrate_handeye {st.progress.state.value}: {st.error}")
+        result = st.result
         truth = world.truth_params()
-    cal = HandEyeCalibration.model_validate(st.result["calibration"])
+    cal = HandEyeCalibration.model_validate(result.calibration)
     est = cal.params()
     e = est.vector() - truth.vector()
     names = ("x_O0", "y_O0", "z_O0", "rx", "ry", "rz", "kx", "ky")
@@ -241,7 +244,7 @@ def _online_job(seed: int) -> dict[str, Any]:
         else:
             per[n] = {"error": float(e[i]), "std": std}
     fit, val = cal.fit, cal.validation
-    prov = st.result["provenance"]
+    prov = result.provenance
 
     def summ(x: Any) -> dict[str, float]:
         return {"mean_abs_mm": float(np.mean(x.mean_abs_mm)), "max_abs_mm": max(x.max_abs_mm),

@@ -13,7 +13,7 @@ import time
 from contextlib import contextmanager
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.table import Table
@@ -23,9 +23,19 @@ from client.handeye_cli import calib_handeye_command, handeye_app
 from client.printers import fmt_joint, print_probe_calibration, print_state
 from client.printing import console, error, plain, warning
 from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
+from protocol.base import Message
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, TrusbotError
-from protocol.messages import RobotState
+from protocol.messages import JobStatus, RobotState
+from protocol.results import (
+    CalibrationStored,
+    HandEyeCalibrationResult,
+    NeedleCalibrationResult,
+    ProbeCalibrationResult,
+    ScanResult,
+    TargetResult,
+    ValidationResult,
+)
 from protocol.zenoh_config import ZenohSettings, open_session, session_user, with_env_file
 
 app = typer.Typer(
@@ -835,7 +845,7 @@ def _guidance_call(
         return GuidanceClient(session, system, CLI_ID).call(name, request, reply_model, timeout_s)
 
 
-def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
+def _follow_job(connect: list[str] | None, system: str, job_id: str) -> JobStatus:
     """Show a job's progress (polling ``jobs``) until it ends; Ctrl-C cancels it."""
     from protocol.client import GuidanceClient
     from protocol.messages import JobReply, JobRequest, JobsReply, JobState
@@ -864,7 +874,7 @@ def _follow_job(connect: list[str] | None, system: str, job_id: str) -> Any:
             token.undeclare()
 
 
-def _print_job_end(st: Any) -> None:
+def _print_job_end(st: JobStatus) -> None:
     p = st.progress
     if st.error is not None:
         error(f"{st.error.code.value}: {st.error.message}", label=f"{p.job_id} {p.state.value}")
@@ -916,19 +926,19 @@ def place_sim_scene(connect: list[str] | None, system: str, scene: SimScene) -> 
                   "--sim-scene keep leaves the tank as it is)")
 
 
-def print_stored(kind: str, res: dict[str, Any]) -> None:
+def print_stored(kind: str, res: CalibrationStored) -> None:
     """How a calibration job's result was stored: active, or out of bounds and not active."""
-    gates = res.get("gates") or {}
-    if res.get("active", True):
+    gates = res.gates
+    if res.active:
         n = len(gates.get("checks", []))
-        console.print(f"{kind} calibration {res['calibration_id']} stored and active"
+        console.print(f"{kind} calibration {res.calibration_id} stored and active"
                       + (f" (all {n} quality gates passed)" if n else ""))
         return
-    warning(f"{kind} calibration {res['calibration_id']} stored OUT OF BOUNDS, NOT active "
+    warning(f"{kind} calibration {res.calibration_id} stored OUT OF BOUNDS, NOT active "
             "(--accept-out-of-bounds):")
     for line in gates.get("failures", []):
         plain(f"  - {line}")
-    plain(f"  `trusbot calibration use {kind} {res['calibration_id']} "
+    plain(f"  `trusbot calibration use {kind} {res.calibration_id} "
           "--accept-out-of-bounds` activates it; targeting refuses it even then")
 
 
@@ -989,15 +999,25 @@ def calibrate_probe_cmd(
         _fail(exc)
         return
     _print_job_end(st)
-    if st.result is None:
-        error(f"job {job_id} ended without a result")
+    res = _result_of(st, ProbeCalibrationResult)
+    print_probe_calibration(res.calibration, res.calibration_id)
+    print_stored("probe", res)
+
+
+ResultT = TypeVar("ResultT", bound=Message)
+
+
+def _result_of(st: JobStatus, kind: type[ResultT]) -> ResultT:
+    """The job's result, as the ``kind`` its command makes; anything else exits 1, named."""
+    if not isinstance(st.result, kind):
+        got = "no result" if st.result is None else f"a {type(st.result).__name__}"
+        error(f"job {st.progress.job_id} ended with {got}, not a {kind.__name__}")
         raise typer.Exit(1)
-    print_probe_calibration(st.result["calibration"], st.result["calibration_id"])
-    print_stored("probe", st.result)
+    return st.result
 
 
 def _run_job(connect: list[str] | None, system: str, name: str, request: Any,
-             no_wait: bool) -> Any:
+             no_wait: bool, kind: type[ResultT]) -> ResultT | None:
     from protocol.messages import JobReply
 
     try:
@@ -1011,7 +1031,7 @@ def _run_job(connect: list[str] | None, system: str, name: str, request: Any,
         _fail(exc)
         return None
     _print_job_end(st)
-    return st.result
+    return _result_of(st, kind)
 
 
 class ScanKind(StrEnum):
@@ -1039,11 +1059,11 @@ def scan(
     req = ScanRequest(client=CLI_ID, kind=kind.value, start=start, stop=stop, step=step,
                       spacing_mm=spacing, method=method, name=name)  # type: ignore[arg-type]
     place_sim_scene(connect, system, sim_scene)
-    res = _run_job(connect, system, "scan", req, no_wait)
+    res = _run_job(connect, system, "scan", req, no_wait, ScanResult)
     if res:
-        console.print(f"{res['frames']} frames -> {res['path']} ({res['shape']} voxels of "
-                      f"{res['spacing_mm'][0]} mm, probe calibration "
-                      f"{res['probe_calibration_id']})")
+        console.print(f"{res.frames} frames -> {res.path} ({res.shape} voxels of "
+                      f"{res.spacing_mm[0]} mm, probe calibration "
+                      f"{res.probe_calibration_id})")
 
 
 @app.command("fetch-scan")
@@ -1091,11 +1111,11 @@ def calibrate_needle_cmd(
                                  needle_length_mm=needle_length,
                                  accept_out_of_bounds=accept_out_of_bounds)
     place_sim_scene(connect, system, sim_scene)
-    res = _run_job(connect, system, "calibrate_needle", req, no_wait)
+    res = _run_job(connect, system, "calibrate_needle", req, no_wait, NeedleCalibrationResult)
     if res:
-        c = res["calibration"]
+        c = res.calibration
         g, q = (", ".join(f"{x:.3f}" for x in c[k]) for k in ("g_P", "q_P_mm"))
-        console.print(f"needle guide {res['calibration_id']}: g_P [{g}], q_P [{q}] mm, stylet "
+        console.print(f"needle guide {res.calibration_id}: g_P [{g}], q_P [{q}] mm, stylet "
                       f"{c['stylet_length_mm']:.2f} mm, residual {c['residual_rms_mm']:.3f} mm")
         print_stored("needle", res)
 
@@ -1124,9 +1144,9 @@ def calibrate_handeye_cmd(
     req = CalibrateHandEyeRequest(client=CLI_ID, n_fit=fit, n_validation=validation,
                                   depth_mm=depth, gain_db=gain, speed_scale=speed, seed=seed,
                                   accept_out_of_bounds=accept_out_of_bounds)
-    res = _run_job(connect, system, "calibrate_handeye", req, no_wait)
+    res = _run_job(connect, system, "calibrate_handeye", req, no_wait, HandEyeCalibrationResult)
     if res:
-        print_handeye_calibration(HandEyeCalibration.model_validate(res["calibration"]))
+        print_handeye_calibration(HandEyeCalibration.model_validate(res.calibration))
         print_stored("handeye", res)
 
 
@@ -1151,13 +1171,13 @@ def target(
     req = TargetRequest(client=CLI_ID, target_R_mm=point, volume=volume,
                         voxel=list(voxel) if voxel else None, needle_length_mm=needle_length,
                         mode="tip" if tip else "line", move=not dry_run)
-    res = _run_job(connect, system, "target", req, False)
+    res = _run_job(connect, system, "target", req, False, TargetResult)
     if res:
-        q = res["q_deg_mm"]
-        console.print(f"{'moved' if res['moved'] else 'solved'}: ry {q[0]:.2f}°, rx {q[1]:.2f}°, "
+        q = res.q_deg_mm
+        console.print(f"{'moved' if res.moved else 'solved'}: ry {q[0]:.2f}°, rx {q[1]:.2f}°, "
                       f"rz {q[2]:.2f}°, d {q[3]:.2f} mm; insertion depth "
-                      f"{res['insertion_depth_mm']:.1f} mm for the {res['needle_length_mm']:.0f} "
-                      f"mm needle (line-target distance {res['distance_mm']:.2g} mm)")
+                      f"{res.insertion_depth_mm:.1f} mm for the {res.needle_length_mm:.0f} "
+                      f"mm needle (line-target distance {res.distance_mm:.2g} mm)")
 
 
 @app.command("run")
@@ -1225,13 +1245,13 @@ def validate(
         raise typer.Exit(2)
     if prepare:
         _prepare_validation(connect, system)
-    res = _run_job(connect, system, "validate", req, False)
+    res = _run_job(connect, system, "validate", req, False, ValidationResult)
     if res:
-        console.print(f"report in {res['report_dir']}: {', '.join(res['files'])}")
+        console.print(f"report in {res.report_dir}: {', '.join(res.files)}")
         if report is not None:
-            _copy_report(Path(res["report_dir"]), res["files"], report)
-        console.print_json(data=res["summary"])
-        if not print_verdict(res.get("verdict") or {}):
+            _copy_report(Path(res.report_dir), list(res.files), report)
+        console.print_json(data=res.summary)
+        if not print_verdict(res.verdict):
             raise typer.Exit(1)
 
 

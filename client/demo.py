@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, TypeVar
 
 from client.printers import print_probe_calibration, print_state
 from client.printing import console
 from daemon.config import RobotConfig
+from protocol.base import Message
 from protocol.client import RobotClient, call
 from protocol.errors import InterlockError, InternalError, TrusbotError
 from protocol.keys import Keys
@@ -34,6 +35,13 @@ from protocol.messages import (
     ScanRequest,
     SimSceneRequest,
     TargetRequest,
+)
+from protocol.results import (
+    HandEyeCalibrationResult,
+    NeedleCalibrationResult,
+    ProbeCalibrationResult,
+    ScanResult,
+    TargetResult,
 )
 from protocol.zenoh_config import ZenohSettings, open_session
 
@@ -51,7 +59,10 @@ def _q(p: tuple[float, float, float, float]) -> list[float]:
     return [math.radians(p[0]), math.radians(p[1]), math.radians(p[2]), p[3]]
 
 
-def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
+ResultT = TypeVar("ResultT", bound=Message)
+
+
+def _job(session: Any, keys: Keys, name: str, request: Any, kind: type[ResultT]) -> ResultT:
     """Start a guidance job and show its progress (one line per stage change) until it ends."""
     r = call(session, keys.guidance_cmd(name, DEMO_ID), request, JobReply, 10.0)
     job_id = r.job.progress.job_id
@@ -67,14 +78,17 @@ def _job(session: Any, keys: Keys, name: str, request: Any) -> Any:
         if p.state is not JobState.RUNNING:
             break
         time.sleep(0.5)
-    if p.state is not JobState.DONE or st.result is None:
+    if p.state is not JobState.DONE:
         raise InternalError(f"{name} {p.state.value}: {st.error.message if st.error else ''}")
+    if not isinstance(st.result, kind):
+        raise InternalError(f"{name} ended without a {kind.__name__}")
     return st.result
 
 
 def _calibrate_probe(session: Any, keys: Keys) -> None:
-    res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client=DEMO_ID, n_poses=16))
-    print_probe_calibration(res["calibration"], res["calibration_id"])
+    res = _job(session, keys, "calibrate_probe", CalibrateProbeRequest(client=DEMO_ID, n_poses=16),
+               ProbeCalibrationResult)
+    print_probe_calibration(res.calibration, res.calibration_id)
 
 
 def _scene(session: Any, keys: Keys, scene: str) -> None:
@@ -90,29 +104,30 @@ def _needle_scan_target(session: Any, keys: Keys) -> None:
 
     console.rule("needle-guide calibration (implanted stylet segment)")
     _scene(session, keys, "stylet")
-    res = _job(session, keys, "calibrate_needle", CalibrateNeedleRequest(client=DEMO_ID))
-    cal = res["calibration"]
+    needle = _job(session, keys, "calibrate_needle", CalibrateNeedleRequest(client=DEMO_ID),
+                  NeedleCalibrationResult)
+    cal = needle.calibration
     console.print(f"guide direction g_P = {[round(x, 4) for x in cal['g_P']]}, point q_P = "
                   f"{[round(x, 2) for x in cal['q_P_mm']]} mm, stylet "
-                  f"{cal['stylet_length_mm']:.1f} mm, stored {res['calibration_id']}")
+                  f"{cal['stylet_length_mm']:.1f} mm, stored {needle.calibration_id}")
     console.rule("rotary 3-D scan of the gelatin phantom (-50..50°, 2.5° steps)")
     _scene(session, keys, "gelatin")
     scan = _job(session, keys, "scan", ScanRequest(client=DEMO_ID, start=-50, stop=50, step=2.5,
-                                                   spacing_mm=1.0))
-    console.print(f"volume {scan['shape']} voxels at {scan['spacing_mm'][0]} mm -> {scan['path']}"
-                  f" (probe calibration {scan['probe_calibration_id']})")
-    vol = read_volume(scan["path"])
+                                                   spacing_mm=1.0), ScanResult)
+    console.print(f"volume {scan.shape} voxels at {scan.spacing_mm[0]} mm -> {scan.path}"
+                  f" (probe calibration {scan.probe_calibration_id})")
+    vol = read_volume(scan.path)
     blobs = sorted(segment_blobs(vol, 6), key=lambda b: -abs(b.contrast))
     if not blobs:
         raise InternalError("no inclusion segmented in the scan")
     target = [float(x) for x in blobs[0].centre_R_mm]
     console.rule(f"target the most conspicuous inclusion at {[round(x, 1) for x in target]} mm")
-    res = _job(session, keys, "target",
-               TargetRequest(client=DEMO_ID, target_R_mm=target, mode="tip"))
-    q = res["q_deg_mm"]
+    aim = _job(session, keys, "target",
+               TargetRequest(client=DEMO_ID, target_R_mm=target, mode="tip"), TargetResult)
+    q = aim.q_deg_mm
     console.print(f"aimed: ry {q[0]:.2f}°, rx {q[1]:.2f}°, rz {q[2]:.2f}°, d {q[3]:.2f} mm; "
-                  f"insert the {res['needle_length_mm']:.0f} mm needle to the "
-                  f"{res['insertion_depth_mm']:.1f} mm mark")
+                  f"insert the {aim.needle_length_mm:.0f} mm needle to the "
+                  f"{aim.insertion_depth_mm:.1f} mm mark")
 
 
 def _handeye(session: Any, keys: Keys, c: RobotClient) -> list[float]:
@@ -130,9 +145,10 @@ def _handeye(session: Any, keys: Keys, c: RobotClient) -> list[float]:
     if (end.last_motion or {}).get("result") != "done":
         raise InternalError(f"move ended {end.last_motion}")
     console.rule("hand-eye self-calibration: the rod through the fixed probe's image plane")
-    res = _job(session, keys, "calibrate_handeye", CalibrateHandEyeRequest(client=DEMO_ID))
-    console.print(f"hand-eye calibration {res['calibration_id']} (active)")
-    print_handeye_calibration(HandEyeCalibration.model_validate(res["calibration"]))
+    res = _job(session, keys, "calibrate_handeye", CalibrateHandEyeRequest(client=DEMO_ID),
+               HandEyeCalibrationResult)
+    console.print(f"hand-eye calibration {res.calibration_id} (active)")
+    print_handeye_calibration(HandEyeCalibration.model_validate(res.calibration))
     q = [j.setpoint for j in c.state().joints]
     q[0] += math.radians(5.0)  # anywhere but where it is
     return q

@@ -422,7 +422,8 @@ class _Runner:
             )
         if st.progress.state is JobState.CANCELLED:
             raise WrongStateError(f"job {job_id} was cancelled", {"job_id": job_id})
-        return dict(st.result or {}, job_id=job_id)
+        done = {} if st.result is None else st.result.model_dump(mode="json")
+        return {**done, "job_id": job_id}
 
     def step(self, i: int, st: Any) -> dict[str, Any]:
         c = self.plan.client

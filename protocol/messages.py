@@ -17,8 +17,9 @@ import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
+from pydantic import Field, ValidationInfo, model_validator
 
+from protocol.base import Message
 from protocol.errors import ErrorCode
 from protocol.limits import (
     HOME_WATCHDOG_MIN_S,
@@ -35,6 +36,7 @@ from protocol.limits import (
     door_error,
     limits_of,
 )
+from protocol.results import JobResult
 
 ClientId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -58,12 +60,6 @@ def _check_watchdog(value: float, lim: RequestLimits | None, field: str = "watch
             f"({WATCHDOG_LOOP_PERIODS} control-loop periods)",
             field=field, value=value, limit=lim.watchdog_min_s,
         )
-
-
-class Message(BaseModel):
-    """Base of every wire model: strict, closed, finite."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
 class Request(Message):
@@ -331,7 +327,9 @@ class JobProgress(Message):
 
 class JobStatus(Message):
     progress: JobProgress
-    result: dict[str, Any] | None = None
+    result: JobResult | None = None
+    """What the job made, typed by its kind (:mod:`protocol.results`); a failed or cancelled
+    scan keeps the result of what it acquired."""
     error: ErrorReply | None = None
 
 

@@ -43,6 +43,7 @@ from protocol.messages import (
     TargetRequest,
     ValidateRequest,
 )
+from protocol.results import HandEyeCalibrationResult
 from tests.arm6_rig import Arm6Rig
 from tests.robot_rig import wait_for
 
@@ -82,9 +83,8 @@ def _run(rig: Arm6Rig, **req: Any) -> dict[str, Any]:
              CalibrateHandEyeRequest(client=ME, **req), JobReply, 5.0)
     st = _wait_job(rig, r.job.progress.job_id)
     assert st.progress.state is JobState.DONE, st.error
-    assert st.result is not None
-    st.result["wall_s"] = time.monotonic() - t0
-    return st.result
+    assert isinstance(st.result, HandEyeCalibrationResult), st.result
+    return {**st.result.model_dump(), "wall_s": time.monotonic() - t0}
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,7 @@ from protocol.messages import (
     JobStatus,
     RobotMode,
 )
+from protocol.results import ProbeCalibrationResult
 from simulators.ultrasound import ProbeModel
 from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
@@ -73,8 +74,8 @@ def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
     )
     st = _wait_job(rig, r.job.progress.job_id)
     assert st.progress.state is JobState.DONE, st.error
-    assert st.result is not None
-    cal = st.result["calibration"]
+    assert isinstance(st.result, ProbeCalibrationResult)
+    cal = st.result.calibration
     truth: ProbeModel = rig.probe_world.probe
     dt, dr = pose_difference(np.asarray(cal["T_P_I"]), truth.T_P_I)
     # calib.probe's refined σ on simulated frames is ~0.03-0.07° and ~0.05-0.12 mm per axis
@@ -88,10 +89,10 @@ def test_calibrate_probe_recovers_the_true_calibration(rig: StackRig) -> None:
     reply = call(
         rig.session, K.guidance_cmd("calibration", ME), CalibrationRequest(), CalibrationReply, 5.0
     )
-    assert reply.active["probe"] == st.result["calibration_id"]
-    assert [c["id"] for c in reply.calibrations] == [st.result["calibration_id"]]
+    assert reply.active["probe"] == st.result.calibration_id
+    assert [c["id"] for c in reply.calibrations] == [st.result.calibration_id]
     # the offline solver on the job's own observations (OBS.json) gives the same result
-    doc = rig.guidance.store.load("probe", st.result["calibration_id"])
+    doc = rig.guidance.store.load("probe", st.result.calibration_id)
     offline = solve_observations(
         ProbeObservations.model_validate(doc["provenance"]["observations"])
     )
@@ -304,8 +305,8 @@ def test_calibration_in_water_corrects_the_speed_of_sound(rig: StackRig) -> None
                  JobReply, 5.0)
         st = _wait_job(rig, r.job.progress.job_id)
         assert st.progress.state is JobState.DONE, st.error
-        assert st.result is not None
-        results[told] = st.result["calibration"]
+        assert isinstance(st.result, ProbeCalibrationResult)
+        results[told] = st.result.calibration
     for told, cal in results.items():
         medium = cal["sound_speed"]["calibration_medium_m_s"]
         assert medium == pytest.approx(c_water if told is None else SCANNER_SPEED_OF_SOUND_M_S)

@@ -34,6 +34,7 @@ from protocol.messages import (
     TargetRequest,
     ValidateRequest,
 )
+from protocol.results import NeedleCalibrationResult
 from simulators.ultrasound import PlaneRig, plane_tank_scene
 from tests.stack_rig import StackRig
 
@@ -86,8 +87,8 @@ def test_out_of_bounds_is_stored_only_when_accepted_and_never_used(rig: StackRig
                                                                 accept_out_of_bounds=True))
     assert st.progress.state is JobState.DONE, st.error
     res = st.result
-    assert res is not None and res["active"] is False
-    bad = res["calibration_id"]
+    assert isinstance(res, NeedleCalibrationResult) and res.active is False
+    bad = res.calibration_id
     store = rig.guidance.store
     assert store.active_ids()["needle"] == good
     gates = store.load("needle", bad)["provenance"]["gates"]
@@ -95,7 +96,7 @@ def test_out_of_bounds_is_stored_only_when_accepted_and_never_used(rig: StackRig
     assert gates["accepted_by"] == "ws1"
     failed = {c["name"] for c in gates["checks"] if not c["ok"]}
     assert {"stylet_in_view_mm", "stylet_length_mm", "guide_cone_deg"} <= failed, failed
-    assert res["calibration"]["stylet_length_mm"] > 40.0  # the plane, as in the issue
+    assert res.calibration["stylet_length_mm"] > 40.0  # the plane, as in the issue
     listed = {c["id"]: c["in_bounds"] for c in _calibration(rig, kind="needle").calibrations}
     assert listed == {good: True, bad: False}
     with pytest.raises(WrongStateError, match="out of bounds"):

@@ -11,8 +11,11 @@ from typing import Any
 import pytest
 
 from daemon.guidance.jobs import JobContext, JobRunner
-from protocol.messages import JobState
+from protocol.codec import decode, encode
+from protocol.errors import InvalidArgumentError
+from protocol.messages import JobState, JobStatus
 from protocol.presence import Beats
+from protocol.results import ScanResult
 
 TIMEOUT_S = 0.2
 TICK_S = 0.025
@@ -36,13 +39,58 @@ def _tick_until(jobs: JobRunner, t0: float, t1: float) -> Any:
     return None
 
 
+def _scan_result() -> ScanResult:
+    return ScanResult(path="/tmp/s.nrrd", name="s", outcome="complete", frames=1,
+                      planned_frames=1, shape=[1, 1, 1], spacing_mm=[1.0] * 3,
+                      origin_mm=[0.0] * 3, probe_calibration_id="p", coverage=1.0,
+                      T_R_P_first=[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0],
+                                   [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+                      q_start=[0.0] * 4)
+
+
 def _until_cancelled_or(release: threading.Event) -> Any:
-    def fn(ctx: JobContext) -> dict[str, Any]:
+    def fn(ctx: JobContext) -> ScanResult:
         while not release.wait(0.01):
             ctx.check_cancel()
-        return {}
+        return _scan_result()
 
     return fn
+
+
+def _ended(jobs: JobRunner, job_id: str) -> Any:
+    deadline = time.monotonic() + 5.0
+    while (st := jobs.get(job_id).status()).progress.state is JobState.RUNNING:
+        assert time.monotonic() < deadline, "job still running"
+        time.sleep(0.01)
+    return st
+
+
+def test_a_job_ends_with_its_typed_result_and_a_wrong_kind_is_an_internal_error() -> None:
+    jobs, stops, release = _runner()
+    release.set()
+    st = _ended(jobs, jobs.start("scan", _until_cancelled_or(release), "ws1").id)
+    assert st.progress.state is JobState.DONE
+    assert isinstance(st.result, ScanResult) and st.result.frames == 1
+    # the wire form names the kind, and reads back as the same model
+    assert decode(encode(st), JobStatus).result == st.result
+    # a job function that returns another kind's result is the service's own bug: FAILED,
+    # internal, the robot stopped, no result kept
+    st = _ended(jobs, jobs.start("target", _until_cancelled_or(release), "ws1").id)
+    assert st.progress.state is JobState.FAILED and st.result is None
+    assert st.error is not None and st.error.code.value == "internal"
+    assert "returned a scan result" in st.error.message
+    assert stops
+
+
+def test_a_result_of_the_wrong_shape_is_refused_on_the_wire() -> None:
+    jobs, _stops, release = _runner()
+    release.set()
+    st = _ended(jobs, jobs.start("scan", _until_cancelled_or(release), "ws1").id)
+    wire = encode(st)
+    with pytest.raises(InvalidArgumentError, match="frames"):
+        decode(wire.replace(b'"frames":1', b'"frames":"1"'), JobStatus)
+    with pytest.raises(InvalidArgumentError, match="kind"):
+        decode(wire.replace(b'"kind":"scan","path"', b'"kind":"scanx","path"'), JobStatus)
 
 
 def test_starter_gone_cancels_its_job_and_stops_the_robot() -> None:

@@ -41,6 +41,7 @@ from protocol.messages import (
     VolumeReply,
     VolumeRequest,
 )
+from protocol.results import NeedleCalibrationResult, ScanResult, TargetResult
 from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
 
@@ -142,8 +143,8 @@ def test_rotary_scan_places_inclusions_where_they_are(rig: StackRig) -> None:
                                           name="gel"))
     st = _wait(rig, job)
     assert st.progress.state is JobState.DONE, st.error
-    assert st.result is not None and st.result["probe_calibration_id"] == cal_id
-    vol = read_volume(st.result["path"])
+    assert isinstance(st.result, ScanResult) and st.result.probe_calibration_id == cal_id
+    vol = read_volume(st.result.path)
     assert vol.metadata.get("calibration_id") == cal_id
     # each inclusion centre (truth, in R) must sit inside a region that differs from the
     # gelatin's background: sample the volume there (nearest voxel), 1 voxel tolerance.
@@ -170,7 +171,8 @@ def test_needle_calibration_then_targeting_reaches_the_target(rig: StackRig) -> 
     _scene(rig, "stylet")
     st = _wait(rig, _start(rig, "calibrate_needle", CalibrateNeedleRequest(step_deg=1.0)))
     assert st.progress.state is JobState.DONE, st.error
-    cal = st.result["calibration"]  # type: ignore[index]
+    assert isinstance(st.result, NeedleCalibrationResult)
+    cal = st.result.calibration
     w = rig.probe_world
     angle = math.degrees(math.acos(min(1.0, float(np.dot(cal["g_P"], w.true_guide_g_P)))))
     # calib/needle on simulated stylet scans: ~0.03-0.8° and ~0.3-0.5 mm (end estimate)
@@ -181,12 +183,12 @@ def test_needle_calibration_then_targeting_reaches_the_target(rig: StackRig) -> 
     st = _wait(rig, _start(rig, "target", TargetRequest(target_R_mm=target.tolist(),
                                                         mode="tip")))
     assert st.progress.state is JobState.DONE, st.error
-    assert st.result is not None and st.result["moved"] is True
+    assert isinstance(st.result, TargetResult) and st.result.moved is True
     q_true = np.asarray(rig.world.true_joints())
     tip_R = w.kinematics.fk(q_true) @ np.append(w.true_guide_q_P, 1.0)
     # calibration error (≤1.5° over ~25 mm lever, ≤1 mm) + the robot's position tolerance
     assert np.linalg.norm(tip_R[:3] - target) < 2.0
-    assert st.result["insertion_depth_mm"] == pytest.approx(200.0, abs=1e-6)
+    assert st.result.insertion_depth_mm == pytest.approx(200.0, abs=1e-6)
     # while the needle is in, the robot refuses to move the guide
     rig.robot.set_interlock(True)
     st = _wait(rig, _start(rig, "target", TargetRequest(

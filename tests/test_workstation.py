@@ -30,6 +30,7 @@ from protocol.messages import (
     RobotMode,
     RobotState,
 )
+from protocol.results import JobResult, TargetResult
 from workstation.geometry import VolumeView, calibration_summary, guide_overlay
 from workstation.server import (
     FRAME_KIND,
@@ -77,7 +78,7 @@ class FakeRobot:
 
 
 def _job(job_id: str, kind: str, state: JobState = JobState.RUNNING,
-         result: dict[str, Any] | None = None) -> JobStatus:
+         result: JobResult | None = None) -> JobStatus:
     return JobStatus(progress=JobProgress(job_id=job_id, kind=kind, state=state, fraction=0.0,
                                           stage="s", message="", mono_time=0.0, wall_time=0.0),
                      result=result)
@@ -126,9 +127,11 @@ class FakeBridge:
             job_id = f"{name}-{len(self.jobs)}"
             done = name == "target" and not request.move
             st = _job(job_id, name, JobState.DONE if done else JobState.RUNNING,
-                      {"insertion_depth_mm": 150.0, "needle_length_mm": 200.0,
-                       "q_deg_mm": [1.0, 2.0, 3.0, 4.0], "target_R_mm": [1.0, 2.0, 3.0],
-                       "distance_mm": 0.0, "mode": "line"} if done else None)
+                      TargetResult(insertion_depth_mm=150.0, needle_length_mm=200.0,
+                                   q_deg_mm=[1.0, 2.0, 3.0, 4.0], q=[0.0] * 4,
+                                   target_R_mm=[1.0, 2.0, 3.0], distance_mm=0.0, mode="line",
+                                   needle_calibration_id="n", probe_calibration_id="p",
+                                   moved=False) if done else None)
             self.jobs[job_id] = st
             return JobReply(job=st)
         if name == "sim_scene":

@@ -71,6 +71,7 @@ from protocol.messages import (
     VolumeReply,
     VolumeRequest,
 )
+from protocol.results import CalibrationStored, ScanResult, TargetResult
 from workstation.commands import BROWSER_COMMANDS, check_args
 from workstation.geometry import AXES, VolumeView, calibration_summary
 
@@ -157,17 +158,17 @@ def readable(exc: BaseException) -> tuple[str, str]:
 
 def _job_summary(st: JobStatus) -> dict[str, Any]:
     p = st.progress
-    r = st.result or {}
-    keep = ("calibration_id", "path", "name", "outcome", "frames", "shape", "spacing_mm",
+    r = st.result
+    keep = {"calibration_id", "path", "name", "outcome", "frames", "shape", "spacing_mm",
             "insertion_depth_mm", "needle_length_mm", "q_deg_mm", "moved", "distance_mm",
-            "target_R_mm", "mode", "probe_calibration_id")
+            "target_R_mm", "mode", "probe_calibration_id"}
     out: dict[str, Any] = {
         "job_id": p.job_id, "kind": p.kind, "state": p.state.value, "fraction": p.fraction,
         "stage": p.stage, "message": p.message,
-        "result": {k: r[k] for k in keep if k in r},
+        "result": {} if r is None else r.model_dump(mode="json", include=keep),
     }
-    if "calibration" in r and isinstance(r["calibration"], dict):
-        rms = r["calibration"].get("residual_rms_mm")
+    if isinstance(r, CalibrationStored):
+        rms = r.calibration.get("residual_rms_mm")
         if rms is not None:
             out["result"]["residual_rms_mm"] = rms
     if st.error is not None:
@@ -346,8 +347,8 @@ class Hub:
             c.job_ended(job_id, st)
         if st.progress.kind in ("calibrate_probe", "calibrate_needle", "calibrate_handeye"):
             await self.refresh_calibration(force=True)
-        if st.progress.kind == "scan" and st.result and "path" in st.result:
-            await self.load_volume(str(st.result["path"]), str(st.result.get("name", "")))
+        if isinstance(st.result, ScanResult):
+            await self.load_volume(st.result.path, st.result.name)
 
     async def _poller(self) -> None:
         """Every ``poll_s``: the calibration ids (someone may have calibrated or switched), and
@@ -381,11 +382,9 @@ class Hub:
                 self._ended.add(p.job_id)
                 await self._job_ended(p.job_id)
         if first and self.volume is None:
-            scans = [s for s in r.jobs if s.progress.kind == "scan" and s.result
-                     and "path" in s.result]
+            scans = [s.result for s in r.jobs if isinstance(s.result, ScanResult)]
             if scans:
-                last = scans[-1].result or {}
-                await self.load_volume(str(last["path"]), str(last.get("name", "")))
+                await self.load_volume(scans[-1].path, scans[-1].name)
 
     async def refresh_calibration(self, force: bool = False) -> None:
         def work() -> dict[str, Any] | None:
@@ -868,13 +867,14 @@ def _cmd_target_plan(c: Connection, a: dict[str, Any]) -> dict[str, Any]:
     st = c.wait_job(job_id)
     if st.error is not None:
         raise _error(st.error.code.value, st.error.message)
-    res = st.result or {}
+    res = st.result
+    if not isinstance(res, TargetResult):
+        raise _error("internal", f"the target job {job_id} ended without a targeting result")
     plan_id = secrets.token_hex(4)
     plan = {"plan_id": plan_id, "volume": vol.name, "voxel": voxel,
-            "target_R_mm": res.get("target_R_mm"),
-            "insertion_depth_mm": res.get("insertion_depth_mm"),
-            "needle_length_mm": res.get("needle_length_mm"), "q_deg_mm": res.get("q_deg_mm"),
-            "distance_mm": res.get("distance_mm"), "mode": res.get("mode", "line")}
+            "target_R_mm": res.target_R_mm, "insertion_depth_mm": res.insertion_depth_mm,
+            "needle_length_mm": res.needle_length_mm, "q_deg_mm": res.q_deg_mm,
+            "distance_mm": res.distance_mm, "mode": res.mode}
     c.plans[plan_id] = plan
     c.slice_index = voxel
     loop = c.hub.loop

@@ -56,6 +56,7 @@ from daemon.kinematics import arm6_from_config
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, WrongStateError
 from protocol.messages import CalibrateHandEyeRequest, RobotMode
+from protocol.results import HandEyeCalibrationResult
 
 __all__ = [
     "HandEyeCalibrationJob",
@@ -174,7 +175,7 @@ class HandEyeCalibrationJob:
     def _move(self, ctx: JobContext, q: Sequence[float], speed: float) -> float:
         return move_and_settle(ctx, self.robot, q, speed, self.config.guidance.settle_s)
 
-    def run(self, ctx: JobContext, req: CalibrateHandEyeRequest) -> dict[str, Any]:
+    def run(self, ctx: JobContext, req: CalibrateHandEyeRequest) -> HandEyeCalibrationResult:
         t0 = time.monotonic()
         st = self.robot.state()
         if st.mode is not RobotMode.ENABLED or not st.homed:
@@ -275,8 +276,9 @@ class HandEyeCalibrationJob:
                                      req.accept_out_of_bounds, req.client)
         ctx.progress(1.0, "done", f"stored handeye calibration {cal_id}"
                      + ("" if active else " (OUT OF BOUNDS, not active)"))
-        return {"calibration_id": cal_id, "calibration": cal, "provenance": provenance,
-                "active": active, "gates": gate_record(report, None)}
+        return HandEyeCalibrationResult(calibration_id=cal_id, calibration=cal,
+                                        provenance=provenance, active=active,
+                                        gates=gate_record(report, None))
 
 
 def handeye_report(config: RobotConfig, cal: dict[str, Any], nominal: HandEyeParams,

@@ -11,11 +11,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from protocol.errors import BusyError, InternalError, NotFoundError, TrusbotError
 from protocol.messages import ErrorReply, JobProgress, JobState, JobStatus
 from protocol.presence import Beats
+from protocol.results import JobResult
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,7 @@ class Job:
     fraction: float = 0.0
     stage: str = "starting"
     message: str = ""
-    result: dict[str, Any] | None = None
+    result: JobResult | None = None
     error: ErrorReply | None = None
     thread: threading.Thread | None = None
     started: float = field(default_factory=time.monotonic)
@@ -80,7 +80,7 @@ class JobContext:
         return self.job.cancel.is_set()
 
 
-JobFn = Callable[[JobContext], dict[str, Any]]
+JobFn = Callable[[JobContext], JobResult]
 
 
 def _why(job: Job) -> str:
@@ -175,7 +175,10 @@ class JobRunner:
     def _run(self, job: Job, ctx: JobContext, fn: JobFn) -> None:
         self._publish(job)
         try:
-            job.result = fn(ctx)
+            result = fn(ctx)
+            if result.kind != job.kind:
+                raise InternalError(f"job {job.id} returned a {result.kind} result")
+            job.result = result
             job.state = JobState.DONE
             job.fraction, job.stage = 1.0, "done"
         except JobCancelledError:

@@ -47,6 +47,7 @@ from protocol.errors import (
     WrongStateError,
 )
 from protocol.messages import CalibrateProbeRequest, RobotMode
+from protocol.results import ProbeCalibrationResult
 
 log = logging.getLogger(__name__)
 
@@ -231,7 +232,7 @@ class ProbeCalibrationJob:
         n = -T_R_I[:3, 1]  # against the beam: the plane faces the probe
         return n, float(n @ p_R)
 
-    def run(self, ctx: JobContext, req: CalibrateProbeRequest) -> dict[str, Any]:
+    def run(self, ctx: JobContext, req: CalibrateProbeRequest) -> ProbeCalibrationResult:
         st = self.robot.state()
         if st.mode is not RobotMode.ENABLED or not st.homed:
             raise WrongStateError(
@@ -363,8 +364,9 @@ class ProbeCalibrationJob:
                              probe_bounds(self.config))
         cal_id, active = store_gated(self.save, "probe", result, provenance, report,
                                      req.accept_out_of_bounds, req.client)
-        return {"calibration_id": cal_id, "calibration": result, "provenance": provenance,
-                "active": active, "gates": gate_record(report, None)}
+        return ProbeCalibrationResult(calibration_id=cal_id, calibration=result,
+                                      provenance=provenance, active=active,
+                                      gates=gate_record(report, None))
 
 
 def in_medium(scanner: Scales, k_depth: float) -> Scales:

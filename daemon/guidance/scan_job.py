@@ -22,7 +22,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -65,6 +65,7 @@ from protocol.messages import (
     ScanRequest,
     TargetRequest,
 )
+from protocol.results import NeedleCalibrationResult, ScanResult, TargetResult
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +194,7 @@ class GuidanceJobs:
         return ScanPlan(list(q0), cal, steps, grid)
 
     def scan(self, ctx: JobContext, req: ScanRequest, *,
-             save_as: str | None = None, plan: ScanPlan | None = None) -> dict[str, Any]:
+             save_as: str | None = None, plan: ScanPlan | None = None) -> ScanResult:
         p = plan if plan is not None else self.plan_scan(req)
         q0, cal, steps, grid = p.q0, p.cal, p.steps, p.grid
         recon = Reconstructor(grid, cal, method=req.method)
@@ -203,7 +204,7 @@ class GuidanceJobs:
             raise InvalidArgumentError(f"scan {name!r} exists; scans are never overwritten",
                                        {"field": "name"})
         poses: list[list[list[float]]] = []
-        outcome = "complete"
+        outcome: Literal["complete", "cancelled", "failed"] = "complete"
         error: TrusbotError | JobCancelledError | None = None
         try:
             for i, q in enumerate(steps):
@@ -226,15 +227,16 @@ class GuidanceJobs:
         vol = recon.volume(metadata={"calibration_id": cal.calibration_id})
         write_volume(path, vol, extra={"scan_kind": req.kind, "scan_outcome": outcome,
                                        "frames": str(recon.n_frames), "job_id": ctx.job.id})
-        result = {
-            "path": str(path), "name": name, "outcome": outcome, "frames": recon.n_frames,
-            "planned_frames": len(steps), "shape": list(vol.data.shape),
-            "spacing_mm": list(map(float, vol.spacing_mm)),
-            "origin_mm": list(map(float, vol.origin_mm)),
-            "probe_calibration_id": cal.calibration_id,
-            "coverage": float(recon.coverage().mean()),
-            "T_R_P_first": poses[0], "q_start": q0,
-        }
+        result = ScanResult(
+            path=str(path), name=name, outcome=outcome, frames=int(recon.n_frames),
+            planned_frames=len(steps), shape=[int(n) for n in vol.data.shape],
+            spacing_mm=[float(v) for v in vol.spacing_mm],
+            origin_mm=[float(v) for v in vol.origin_mm],
+            probe_calibration_id=cal.calibration_id,
+            coverage=float(recon.coverage().mean()),
+            T_R_P_first=[[float(v) for v in row] for row in poses[0]],
+            q_start=[float(v) for v in q0],
+        )
         if error is not None:  # keep what was acquired, then report the interruption
             log.warning("scan %s %s after %d frames; saved %s", ctx.job.id, outcome,
                         recon.n_frames, path)
@@ -256,7 +258,8 @@ class GuidanceJobs:
         return stylet_in_view(image, cal.sx_mm_per_px, cal.sy_mm_per_px, cal.mask,
                               cad.stylet_length_mm, g.stylet_view_window)
 
-    def calibrate_needle(self, ctx: JobContext, req: CalibrateNeedleRequest) -> dict[str, Any]:
+    def calibrate_needle(self, ctx: JobContext, req: CalibrateNeedleRequest
+                         ) -> NeedleCalibrationResult:
         q0 = self._require_ready("calibrate_needle")
         T_insert = self.kin.fk(np.asarray(q0))
         ctx.progress(0.0, "look", "is the implanted stylet in view?")
@@ -274,7 +277,7 @@ class GuidanceJobs:
         ctx.progress(0.96, "fit", "finding the stylet in the volume")
         # the in-memory volume: its weights mark the voxels the fan covered, which the
         # background statistics of the stylet threshold must be taken from
-        vol = self.last_volume if self.last_volume is not None else read_volume(scan["path"])
+        vol = self.last_volume if self.last_volume is not None else read_volume(scan.path)
         try:
             guide, fit = calibrate_needle_guide(vol, T_insert, req.g_nominal_P,
                                                 needle_length_mm=req.needle_length_mm)
@@ -284,16 +287,18 @@ class GuidanceJobs:
         report = GateReport.of("needle guide", [view.check]).merged(needle_guide_gates(
             fit, guide, voxel_size_mm(vol.spacing_mm), needle_bounds(self.config)))
         result = guide.to_dict()
-        result["probe_calibration_id"] = scan["probe_calibration_id"]
+        result["probe_calibration_id"] = scan.probe_calibration_id
         result["stylet_voxels"] = fit.n_voxels
         result["stylet_inlier_fraction"] = fit.inlier_fraction
-        provenance = {"source": "calibrate_needle job", "job_id": ctx.job.id, "scan": scan,
+        provenance = {"source": "calibrate_needle job", "job_id": ctx.job.id,
+                      "scan": scan.model_dump(mode="json"),
                       "T_R_P_insert": T_insert.tolist(), "request": req.model_dump()}
         cal_id, active = store_gated(
             lambda r, p, a: self.store.save("needle", r, p, activate=a), "needle", result,
             provenance, report, req.accept_out_of_bounds, req.client)
-        return {"calibration_id": cal_id, "calibration": result, "scan": scan["path"],
-                "active": active, "gates": gate_record(report, None)}
+        return NeedleCalibrationResult(
+            calibration_id=cal_id, calibration=result, provenance=provenance, scan=scan.path,
+            active=active, gates=gate_record(report, None))
 
     # ------------------------------------------------------------------ targeting
     def active_guide(self) -> tuple[NeedleGuideCalibration, str]:
@@ -346,24 +351,25 @@ class GuidanceJobs:
             raise InvalidArgumentError(f"target: {exc}", {"field": "target"}) from None
         return p, sol, guide_id
 
-    def target(self, ctx: JobContext, req: TargetRequest) -> dict[str, Any]:
+    def target(self, ctx: JobContext, req: TargetRequest) -> TargetResult:
         require_targeting_chain(self.store, "target")
         st = self.robot.state()
         p, sol, guide_id = self.solve_target(req, [j.position for j in st.joints])
-        result = {
-            "target_R_mm": p.tolist(), "q": sol.q.tolist(),
-            "q_deg_mm": [math.degrees(sol.q[0]), math.degrees(sol.q[1]),
-                         math.degrees(sol.q[2]), float(sol.q[3])],
-            "distance_mm": sol.distance_mm, "insertion_depth_mm": sol.insertion_depth_mm,
-            "needle_length_mm": sol.needle_length_mm, "mode": sol.mode,
-            "needle_calibration_id": guide_id,
-            "probe_calibration_id": self.store.active_ids().get("probe"),
-            "moved": False,
-        }
+        result = TargetResult(
+            target_R_mm=[float(v) for v in p], q=[float(v) for v in sol.q],
+            q_deg_mm=[math.degrees(sol.q[0]), math.degrees(sol.q[1]),
+                      math.degrees(sol.q[2]), float(sol.q[3])],
+            distance_mm=float(sol.distance_mm),
+            insertion_depth_mm=float(sol.insertion_depth_mm),
+            needle_length_mm=float(sol.needle_length_mm), mode=sol.mode,
+            needle_calibration_id=guide_id,
+            probe_calibration_id=self.store.active_ids().get("probe"),
+            moved=False,
+        )
         if req.move:
             self._require_ready("target")
             ctx.progress(0.2, "move", "aiming the needle guide")
             self._move(ctx, sol.q.tolist(), req.speed_scale)
-            result["moved"] = True
-            result["q_reached"] = [j.position for j in self.robot.state().joints]
+            result = result.model_copy(update={
+                "moved": True, "q_reached": [j.position for j in self.robot.state().joints]})
         return result

@@ -109,6 +109,7 @@ from daemon.guidance.store import CalibrationStore
 from drivers.volume_io import read_volume
 from protocol.errors import OutOfLimitsError, WrongStateError
 from protocol.messages import ScanRequest, TargetRequest, ValidateRequest
+from protocol.results import ScanResult, ValidationResult
 
 log = logging.getLogger(__name__)
 
@@ -196,7 +197,7 @@ def run_validation(
     world_truth: SimTruth,
     req: ValidateRequest,
     settings: ValidationSettings | None = None,
-) -> dict[str, Any]:
+) -> ValidationResult:
     """Run the experiments of ``req.experiments`` and write the report (module docstring).
     Returns the job result: report files, calibrations used and the summary figures."""
     s = settings or ValidationSettings()
@@ -253,14 +254,14 @@ def run_validation(
         _atomic_write(out_dir / "report.md", markdown_report(report).encode())
         if interrupted is not None:
             log.warning("validation %s interrupted; partial report in %s", ctx.job.id, out_dir)
-    return {
-        "report_dir": str(out_dir),
-        "files": files,
-        "calibrations": cal,
-        "summary": _summary(report),
-        "verdict": report["verdict"],
-        "duration_s": report["duration_s"],
-    }
+    return ValidationResult(
+        report_dir=str(out_dir),
+        files=files,
+        calibrations=cal,
+        summary=_summary(report),
+        verdict=report["verdict"],
+        duration_s=float(report["duration_s"]),
+    )
 
 
 # --------------------------------------------------------------------------- verdict
@@ -367,7 +368,7 @@ def _settings_dict(s: ValidationSettings, q_ref: Sequence[float]) -> dict[str, A
 
 def _rotary_scan(
     ctx: JobContext, gj: GuidanceJobs, q_ref: Sequence[float], s: ValidationSettings, name: str
-) -> tuple[dict[str, Any], Volume]:
+) -> tuple[ScanResult, Volume]:
     """The rotary scan through the ``scan`` job, read back from its NRRD with the scanned
     region (``covered``) restored: NRRD keeps one array, not the compounding weight, and the
     segmentation statistics (background median, noise MAD) must not count the empty voxels
@@ -382,7 +383,7 @@ def _rotary_scan(
         speed_scale=s.speed_scale,
     )
     scan = gj.scan(ctx, req, save_as=f"{ctx.job.id}-{name}")
-    vol = read_volume(scan["path"])
+    vol = read_volume(scan.path)
     return scan, with_coverage(vol, gj, req, list(q_ref))
 
 
@@ -489,9 +490,9 @@ def _string_grid(
     _write_png(out / "string_grid_mip.png", _grid_mip(vol, res), files)
     return {
         "ok": True,
-        "scan": scan["path"],
-        "frames": scan["frames"],
-        "probe_calibration_id": scan["probe_calibration_id"],
+        "scan": scan.path,
+        "frames": scan.frames,
+        "probe_calibration_id": scan.probe_calibration_id,
         "angle_stats_deg": _stats(res.angle_stats),
         "distance_stats_mm": _stats(res.distance_stats),
         "angles": [
@@ -645,7 +646,7 @@ def _direct(
         tip = _true_tip_R(world, gj.kin.fk(q_reached))
         row.update(
             {
-                "q_reached": r.get("q_reached"),
+                "q_reached": r.q_reached,
                 "true_tip_R_mm": tip.tolist(),
                 "error_mm": (tip - truth[idx[k]]).tolist(),
                 "error_norm_mm": float(np.linalg.norm(tip - truth[idx[k]])),
@@ -671,9 +672,9 @@ def _direct(
     _write_png(out / "gelatin_mip.png", _blob_mip(vol, truth, found, np.asarray(tips)), files)
     return {
         "ok": len(tips) == len(truth),
-        "scan": scan["path"],
-        "frames": scan["frames"],
-        "probe_calibration_id": scan["probe_calibration_id"],
+        "scan": scan.path,
+        "frames": scan.frames,
+        "probe_calibration_id": scan.probe_calibration_id,
         "n_inclusions_true": len(truth),
         "n_segmented": len(blobs),
         "n_targeted": len(tips),
