@@ -18,7 +18,7 @@ Methods, on the same data and initial guess:
   Jacobian, x_scale="jac") of the same model (calib.handeye.predict), default tolerances.
 
 With ``--online`` the report also has ``online_job``: the ``calibrate_handeye`` guidance job on
-the whole simulated fixed-probe system in this process (daemon/sim_arm6.toml: six simulated
+the whole simulated fixed-probe system in this process (config/sim_arm6.toml: six simulated
 CiA 402 drives, the robot service's arm6 model, the guidance service and the fixed-probe world
 of simulators/fixed_probe_world.py, whose probe is 3-4 mm / 2-2.5° off the nominal and whose
 scales are 3 % off): per-parameter errors vs truth next to the job's σ, fit and validation
@@ -161,7 +161,7 @@ def _online_job(seed: int) -> dict[str, Any]:
     from contextlib import ExitStack
     from pathlib import Path
 
-    from daemon.config import RobotConfig, parse_config
+    from config.models import RobotConfig, parse_config
     from daemon.handeye_files import HandEyeCalibration
     from daemon.launch import prepare_sim_probe, start_guidance
     from daemon.robot.service import RobotService
@@ -181,7 +181,7 @@ def _online_job(seed: int) -> dict[str, Any]:
     from simulators.robot_world import SimRobotWorld
     from tests.ports import free_port as port
 
-    toml = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"
+    toml = Path(__file__).resolve().parents[1] / "config" / "sim_arm6.toml"
     data = parse_config(tomllib.loads(toml.read_text()), str(toml)).model_dump(mode="python")
     tmp = Path(tempfile.mkdtemp(prefix="trusbot-bench-handeye-"))
     rp, gp = port(), port()

@@ -57,8 +57,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import serial_rtt  # noqa: E402
 
+from config.models import RobotConfig  # noqa: E402
 from daemon.audit import AuditLog  # noqa: E402
-from daemon.config import RobotConfig  # noqa: E402
 from daemon.robot.controller import HEARTBEAT_LOSS_PERIODS, RobotController  # noqa: E402
 from daemon.robot.events import EventSink  # noqa: E402
 from protocol.messages import RobotMode  # noqa: E402

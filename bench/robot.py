@@ -43,8 +43,8 @@ import zenoh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.state_load import overruns_under_clients, rpc_cpu_per_query
+from config.models import RobotConfig, default_sim_config
 from daemon.audit import read_audit
-from daemon.config import RobotConfig, default_sim_config
 from daemon.robot.service import RobotService
 from protocol.client import RobotClient
 from protocol.messages import RobotMode

@@ -47,7 +47,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daemon.config import RobotConfig, default_sim_config  # noqa: E402
+from config.models import RobotConfig, default_sim_config  # noqa: E402
 from daemon.robot.service import RobotService  # noqa: E402
 from daemon.security import SecurityLayout, init_security  # noqa: E402
 from protocol.client import RobotClient  # noqa: E402

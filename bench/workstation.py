@@ -44,7 +44,7 @@ import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from daemon.config import default_sim_config
+from config.models import default_sim_config
 from protocol.client import RobotClient
 from protocol.keys import Keys
 from protocol.messages import RobotMode

@@ -22,7 +22,7 @@ from client.detect_cli import detect_command
 from client.handeye_cli import calib_handeye_command, handeye_app
 from client.printers import fmt_joint, print_probe_calibration, print_state
 from client.printing import console, error, plain, warning
-from daemon.config import ConfigError, RobotConfig, default_sim_config, load_config
+from config.models import ConfigError, RobotConfig, default_sim_config, load_config
 from protocol.base import Message
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, TrusbotError

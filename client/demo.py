@@ -6,7 +6,7 @@ probe calibration, the needle-guide calibration, a rotary 3-D scan of the gelati
 targeting its most conspicuous inclusion, then stop and clear: calibrate -> scan -> target.
 
 On a fixed-probe system (``[kinematics] model = "arm6"``, e.g. ``--config
-daemon/sim_arm6.toml``) it runs the second paper instead: enable, home, a joint move, the
+config/sim_arm6.toml``) it runs the second paper instead: enable, home, a joint move, the
 hand-eye self-calibration (20 fit + 5 validation poses), the interlock, stop and clear.
 """
 
@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 
 from client.printers import print_probe_calibration, print_state
 from client.printing import console
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from protocol.base import Message
 from protocol.client import RobotClient, call
 from protocol.errors import InterlockError, InternalError, TrusbotError

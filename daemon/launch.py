@@ -28,9 +28,9 @@ from contextlib import ExitStack
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 
-from daemon.config import RobotConfig
+from config.kinematics import kinematics_from_config
+from config.models import RobotConfig
 from daemon.endpoints import EndpointTakenError, describe_holder
-from daemon.kinematics import kinematics_from_config
 from daemon.robot.service import RobotService, run_until_signal
 from daemon.security.check import InsecureConfigError
 from daemon.supervise import (

@@ -3,7 +3,7 @@ from the robot's configuration, for both services' doors."""
 
 from __future__ import annotations
 
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from protocol.limits import JointBounds, RequestLimits
 
 

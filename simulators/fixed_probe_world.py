@@ -33,8 +33,8 @@ from numpy.typing import NDArray
 from calib.arm6 import Arm6
 from calib.handeye import HandEyeParams
 from calib.transforms import invert_pose, rot_x, rot_y, rot_z, trans
-from daemon.config import RobotConfig
-from daemon.kinematics import arm6_from_config
+from config.kinematics import arm6_from_config
+from config.models import RobotConfig
 from protocol.errors import InvalidArgumentError
 from protocol.keys import Keys
 from simulators.ultrasound import (

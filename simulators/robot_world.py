@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from protocol.keys import Keys
 from simulators.cia402.drive import DriveTruth, SimBus, SimDrive, SimDriveRunner
 

@@ -1,4 +1,4 @@
-"""The fixed-probe system (daemon/sim_arm6.toml) in one test process: six simulated drives, the
+"""The fixed-probe system (config/sim_arm6.toml) in one test process: six simulated drives, the
 robot service running the 6-DoF arm model, the guidance service with the simulated FIXED probe
 (simulators/fixed_probe_world.py), and a client session connected to both services.
 
@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from daemon.config import RobotConfig, parse_config
+from config.models import RobotConfig, parse_config
 from daemon.guidance.service import GuidanceService
 from daemon.launch import prepare_sim_probe, start_guidance
 from daemon.robot.service import RobotService
@@ -26,11 +26,11 @@ from simulators.robot_world import SimRobotWorld
 from tests.ports import free_port
 from tests.robot_rig import wait_for
 
-ARM6_TOML = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"
+ARM6_TOML = Path(__file__).resolve().parents[1] / "config" / "sim_arm6.toml"
 
 
 def arm6_config(channel: str, tmp_path: Path, **guidance: Any) -> RobotConfig:
-    """daemon/sim_arm6.toml on a private CAN channel, free ports and storage under tmp_path."""
+    """config/sim_arm6.toml on a private CAN channel, free ports and storage under tmp_path."""
     base = parse_config(tomllib.loads(ARM6_TOML.read_text()), str(ARM6_TOML))
     data = base.model_dump(mode="python")
     robot_port, guidance_port = free_port(), free_port()
@@ -40,7 +40,7 @@ def arm6_config(channel: str, tmp_path: Path, **guidance: Any) -> RobotConfig:
     # six drives, two services, the renderer and the job in one process on a shared 2-core
     # machine: whole-process stalls of 0.3-1.3 s were seen while other heavy jobs (VMs) ran.
     # These are calibration tests; heartbeat loss is tests/test_robot_safety.py's, at the
-    # production periods (trusbot up --sim --config daemon/sim_arm6.toml: 200 ms).
+    # production periods (trusbot up --sim --config config/sim_arm6.toml: 200 ms).
     data["drive"]["heartbeat_ms"] = 1000
     data["drive"]["master_timeout_ms"] = 4000
     data["access"]["deadman_timeout_ms"] = 4000  # the beat threads stall with the rest

@@ -25,7 +25,9 @@ if TYPE_CHECKING:
 _counter = itertools.count()
 
 _ROOT = Path(__file__).resolve().parent.parent
-_PACKAGES = ("calib", "client", "daemon", "drivers", "protocol", "simulators", "workstation")
+_PACKAGES = (
+    "calib", "client", "config", "daemon", "drivers", "protocol", "simulators", "workstation",
+)
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

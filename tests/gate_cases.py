@@ -45,7 +45,8 @@ from calib.probe.model import pose_groups
 from calib.reconstruct import SliceCalibration, reconstruct, sector_mask
 from calib.scale import detect_scale
 from calib.transforms import invert_pose, pose_difference, rot_x, rot_y, trans
-from daemon.config import RobotConfig, default_sim_config, parse_config
+from config.kinematics import arm6_from_config
+from config.models import RobotConfig, default_sim_config, parse_config
 from daemon.guidance.gates import needle_bounds, probe_bounds, voxel_size_mm
 from daemon.guidance.handeye_job import handeye_report, nominal_params, region_px
 from daemon.guidance.probe_job import cad_T_P_I, nominal_scales
@@ -56,7 +57,6 @@ from daemon.handeye_files import (
     Measurement,
     solve_observations,
 )
-from daemon.kinematics import arm6_from_config
 from protocol.errors import TrusbotError
 from simulators.fixed_probe_world import SimFixedProbeWorld, fixed_probe_world_from_config
 from simulators.probe_world import SimProbeWorld
@@ -67,7 +67,7 @@ from simulators.ultrasound.probe import make_pose
 FloatArray = NDArray[np.float64]
 
 TRUS = default_sim_config()
-ARM6_TOML = Path(__file__).resolve().parents[1] / "daemon" / "sim_arm6.toml"
+ARM6_TOML = Path(__file__).resolve().parents[1] / "config" / "sim_arm6.toml"
 ARM6 = parse_config(tomllib.loads(ARM6_TOML.read_text()), str(ARM6_TOML))
 
 

@@ -20,8 +20,8 @@ from typing import Any
 
 import can
 
+from config.models import RobotConfig, default_sim_config
 from daemon.audit import AuditLog
-from daemon.config import RobotConfig, default_sim_config
 from daemon.robot.controller import RobotController
 from daemon.robot.events import EventSink
 from protocol.messages import RobotMode

@@ -28,7 +28,7 @@ import zenoh
 from hypothesis import strategies as st
 from zenoh import ext as zext
 
-from daemon.kinematics import robot_model_from_config
+from config.kinematics import robot_model_from_config
 from protocol.codec import decode
 from protocol.errors import TrusbotError
 from protocol.keys import Keys

@@ -10,7 +10,7 @@ from typing import Any
 
 import zenoh
 
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from daemon.guidance.service import GuidanceService
 from daemon.launch import prepare_sim_probe, start_guidance
 from daemon.robot.service import RobotService

@@ -13,15 +13,15 @@ import pytest
 from calib.blobs import detect_blob
 from calib.handeye import HandEyeParams, predict
 from calib.kinematics import JointLimitError, TrusKinematics, UnreachablePoseError
-from daemon.config import ConfigError, RobotConfig, default_sim_config, parse_config
-from daemon.guidance.handeye_job import nominal_params, region_px, start_handeye_job
-from daemon.kinematics import (
+from config.kinematics import (
     Arm6Model,
     RobotModel,
     TrusModel,
     arm6_from_config,
     robot_model_from_config,
 )
+from config.models import ConfigError, RobotConfig, default_sim_config, parse_config
+from daemon.guidance.handeye_job import nominal_params, region_px, start_handeye_job
 from protocol.errors import WrongStateError
 from protocol.messages import CalibrateHandEyeRequest
 from simulators.fixed_probe_world import (

@@ -174,7 +174,7 @@ def test_job_result_is_stored_active_and_reproduced_offline(
 
 def test_state_pose_is_the_end_effector_of_the_measured_joints(rig: Arm6Rig) -> None:
     """The robot service runs the arm6 model: its state's pose is T_0_6 = FK(q)."""
-    from daemon.kinematics import arm6_from_config
+    from config.kinematics import arm6_from_config
 
     st = rig.robot.state()
     assert len(st.joints) == 6 and st.T_R_P is not None
@@ -184,7 +184,7 @@ def test_state_pose_is_the_end_effector_of_the_measured_joints(rig: Arm6Rig) -> 
 
 def test_move_pose_uses_the_arm_inverse_kinematics(rig: Arm6Rig) -> None:
     """move_pose on an arm6 system: the 6-DoF IK from the current setpoint, then back."""
-    from daemon.kinematics import arm6_from_config
+    from config.kinematics import arm6_from_config
 
     arm = arm6_from_config(rig.config)
     q0 = np.array([j.position for j in rig.robot.state().joints])

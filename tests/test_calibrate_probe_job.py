@@ -162,7 +162,7 @@ def _synthetic_obs(truth: ProbeModel) -> tuple[dict[str, object], dict[float, Sc
     limits = JointLimits.from_deg_mm((-20, 20), (-20, 20), (-30, 30), (0, 30))
     cad = ProbeObservations(observations=[]).cad if False else None
     del cad
-    from daemon.config import ProbeCadSettings
+    from config.models import ProbeCadSettings
 
     T_cad = cad_T_P_I(ProbeCadSettings())
     plan = plan_poses(kin, limits, T_cad, (360.0, 45.0), scales, n_R, d, n_poses=16, seed=3)

@@ -96,7 +96,7 @@ def test_no_service_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_bad_config_names_the_field(tmp_path: Path) -> None:
-    from daemon.config import default_sim_text
+    from config.models import default_sim_text
 
     cfg = tmp_path / "bad.toml"
     cfg.write_text(default_sim_text().replace("rate_hz = 100", "rate_hz = -1"))
@@ -119,7 +119,7 @@ def test_errors_are_never_wrapped_nor_read_as_markup(tmp_path: Path) -> None:
     import subprocess
     import sys
 
-    from daemon.config import default_sim_text
+    from config.models import default_sim_text
 
     root = Path(__file__).resolve().parents[1]
     cfg = tmp_path / "bad.toml"

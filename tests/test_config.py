@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.config import ConfigError, default_sim_config, default_sim_text, load_config
+from config.models import ConfigError, default_sim_config, default_sim_text, load_config
 
 
 def _write(tmp_path: Path, text: str) -> Path:

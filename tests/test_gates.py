@@ -19,7 +19,7 @@ from calib.gates import (
     stylet_length_tolerance_mm,
     targeting_chain_problems,
 )
-from daemon.config import default_sim_config
+from config.models import default_sim_config
 from daemon.guidance.gates import handeye_bounds, needle_bounds, probe_bounds
 from daemon.guidance.validate_job import verdict
 from tests.gate_cases import handeye_case, needle_case, probe_case
@@ -47,7 +47,7 @@ def test_the_length_window_follows_the_voxel_size() -> None:
 
 
 def test_configured_bounds_are_the_documented_defaults() -> None:
-    """The config's defaults (daemon/config.py, sim.toml) and calib's dataclass defaults are one
+    """The config's defaults (config/models.py, sim.toml) and calib's dataclass defaults are one
     set of numbers: the README's table can quote either."""
     cfg = default_sim_config()
     assert needle_bounds(cfg) == NeedleGuideBounds()

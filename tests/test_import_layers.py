@@ -2,9 +2,10 @@
 function, goes down the layers, never up, and no module imports one that imports it back.
 
 Layers, low to high: ``protocol`` (the wire contract) and ``calib`` (pure math); ``drivers``
-(hardware); ``daemon`` (the services), ``simulators`` (the hardware's other side) and
-``workstation`` (a client), which must not import one another; ``client`` (the command line,
-the demo: the assembly that may import everything). The arrows still to remove are listed in
+(hardware); ``config`` (the robot configuration, which every layer above reads); ``daemon``
+(the services), ``simulators`` (the hardware's other side) and ``workstation`` (a client),
+which must not import one another; ``client`` (the command line, the demo: the assembly that
+may import everything). The arrows still to remove are listed in
 KNOWN: a new upward arrow fails this test, and so does a listed one that is gone (so the list
 only shrinks)."""
 
@@ -15,24 +16,24 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("protocol", "calib", "drivers", "daemon", "simulators", "workstation", "client")
+PACKAGES = (
+    "protocol", "calib", "drivers", "config", "daemon", "simulators", "workstation", "client",
+)
 
 ALLOWED: dict[str, set[str]] = {
     "protocol": set(),
     "calib": set(),
     "drivers": {"protocol", "calib"},
-    "daemon": {"protocol", "calib", "drivers"},
-    "simulators": {"protocol", "calib", "drivers"},
-    "workstation": {"protocol", "calib", "drivers"},
-    "client": {"protocol", "calib", "drivers", "daemon", "simulators", "workstation"},
+    "config": {"protocol", "calib", "drivers"},
+    "daemon": {"protocol", "calib", "drivers", "config"},
+    "simulators": {"protocol", "calib", "drivers", "config"},
+    "workstation": {"protocol", "calib", "drivers", "config"},
+    "client": {"protocol", "calib", "drivers", "config", "daemon", "simulators", "workstation"},
 }
 
 KNOWN: dict[tuple[str, str], set[str]] = {
     # the --sim assembly of the services still lives in daemon/launch.py
     ("daemon", "simulators"): {"daemon.launch"},
-    # the configuration models live in daemon/config.py (and the kinematics factory beside
-    # them), which every layer reads
-    ("simulators", "daemon"): {"simulators.fixed_probe_world", "simulators.robot_world"},
     ("workstation", "daemon"): {"workstation.launch"},
 }
 

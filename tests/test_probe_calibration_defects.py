@@ -34,7 +34,7 @@ from calib.probe.model import line_direction_mm, pose_groups, so3_exp
 from calib.probe.observability import DEFAULT_MIN_EXCITATION, DEFAULT_MIN_RELATIVE_SV
 from calib.probe.refine import PlaneModel
 from calib.transforms import pose_difference
-from daemon.config import ProbeCadSettings
+from config.models import ProbeCadSettings
 from daemon.guidance.probe_job import (
     ProbeObservations,
     cad_T_P_I,

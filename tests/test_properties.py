@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.testclient import TestClient
 
-from daemon.kinematics import robot_model_from_config
+from config.kinematics import robot_model_from_config
 from protocol.keys import GUIDANCE_COMMANDS, ROBOT_COMMANDS
 from tests.robustness_rig import (
     GuidanceProbe,

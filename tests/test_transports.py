@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from daemon.config import RobotConfig, _JointBase, default_sim_config
+from config.models import RobotConfig, _JointBase, default_sim_config
 from drivers.eds import TRUSBOT_DRIVE_EDS
 from drivers.transports import TRANSPORTS, drive_factory
 

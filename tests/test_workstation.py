@@ -526,7 +526,7 @@ def test_workstation_command_is_on_the_cli() -> None:
 def test_up_can_leave_the_workstation_out(monkeypatch: pytest.MonkeyPatch, value: str) -> None:
     from contextlib import ExitStack
 
-    from daemon.config import default_sim_config
+    from config.models import default_sim_config
     from workstation.launch import PORT_ENV, start_workstation
 
     monkeypatch.setenv(PORT_ENV, value)

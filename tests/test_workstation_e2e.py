@@ -27,7 +27,7 @@ from typing import Any
 import pytest
 import tomli_w
 
-from daemon.config import default_sim_config
+from config.models import default_sim_config
 from protocol.client import GuidanceClient, RobotClient
 from protocol.keys import Keys
 from protocol.messages import CalibrationReply, CalibrationRequest, RobotMode, RobotState

@@ -13,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from daemon.config import default_sim_text
+from config.models import default_sim_text
 from tests.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

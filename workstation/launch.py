@@ -18,7 +18,7 @@ import urllib.error
 import urllib.request
 from contextlib import ExitStack
 
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from daemon.supervise import Supervisor, become_child, stop_child
 from protocol.zenoh_config import ZenohSettings, client_settings
 

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from calib.lines import LineDetectorSettings, LineSearch, find_line
 from calib.sound_speed import water_speed_of_sound
-from daemon.config import CalibrationMediumSettings, ProbeCadSettings, ProbeProfileSettings
+from config.models import CalibrationMediumSettings, ProbeCadSettings, ProbeProfileSettings
 
 
 @dataclass(frozen=True)

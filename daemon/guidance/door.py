@@ -21,7 +21,7 @@ from pydantic import ValidationError
 from pydantic_core import PydanticCustomError
 
 from calib.kinematics import JointLimits
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from daemon.guidance.jobs import JobRunner
 from daemon.guidance.scan_job import GuidanceJobs
 from daemon.guidance.validate_job import TABLE_I_ORIENTATIONS_DEG, ValidationSettings

@@ -29,7 +29,7 @@ from calib.gates import (
     StoredCalibration,
     targeting_chain_problems,
 )
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from daemon.guidance.store import CalibrationStore
 from protocol.errors import NotFoundError, OutOfLimitsError, WrongStateError
 

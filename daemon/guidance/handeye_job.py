@@ -38,7 +38,8 @@ from calib.blobs import detect_blob
 from calib.gates import GateReport, HandEyeFigures, handeye_gates
 from calib.handeye import PARAM_NAMES, HandEyeError, HandEyeParams, UnobservableError, plan_poses
 from calib.transforms import invert_pose, rot_x, rot_y, rot_z, trans
-from daemon.config import RobotConfig
+from config.kinematics import arm6_from_config
+from config.models import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.gates import gate_record, handeye_bounds, store_gated
@@ -52,7 +53,6 @@ from daemon.handeye_files import (
     Measurement,
     solve_observations,
 )
-from daemon.kinematics import arm6_from_config
 from protocol.client import RobotClient
 from protocol.errors import InvalidArgumentError, WrongStateError
 from protocol.messages import CalibrateHandEyeRequest, RobotMode

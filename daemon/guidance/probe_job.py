@@ -34,7 +34,7 @@ from calib.probe import (
 from calib.probe.model import pose_groups
 from calib.scale import detect_scale
 from calib.sound_speed import SCANNER_SPEED_OF_SOUND_M_S, depth_scale
-from daemon.config import ProbeCadSettings, ProbeProfileSettings, RobotConfig
+from config.models import ProbeCadSettings, ProbeProfileSettings, RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.detection import LineDetector, line_detector, medium_speed_of_sound
 from daemon.guidance.frames import FrameSource, PairedFrame

@@ -37,7 +37,7 @@ from calib.reconstruct import (
     sector_mask,
 )
 from calib.targeting import TargetingSolution, UnreachableTargetError, solve_targeting
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from daemon.guidance.acquire import frame_at_rest, move_and_settle
 from daemon.guidance.frames import FrameSource, PairedFrame
 from daemon.guidance.gates import (

@@ -18,7 +18,8 @@ from typing import Any
 import zenoh
 from zenoh import ext as zext
 
-from daemon.config import RobotConfig
+from config.kinematics import kinematics_from_config
+from config.models import RobotConfig
 from daemon.endpoints import open_service_session
 from daemon.guidance import door
 from daemon.guidance.frames import FrameSource, png_bytes
@@ -29,7 +30,6 @@ from daemon.guidance.probe_job import ProbeCalibrationJob
 from daemon.guidance.scan_job import GuidanceJobs, scans_dir, slice_calibration
 from daemon.guidance.store import CalibrationStore
 from daemon.guidance.validate_job import run_validation
-from daemon.kinematics import kinematics_from_config
 from daemon.limits import request_limits
 from daemon.rpc import Command, CommandServer
 from drivers.grabber import FrameGrabber, open_grabber

@@ -102,7 +102,7 @@ from calib.validation import (
     string_grid_validation,
     targeting_table,
 )
-from daemon.config import ValidationTolerances
+from config.models import ValidationTolerances
 from daemon.guidance.jobs import JobContext
 from daemon.guidance.scan_job import GuidanceJobs, slice_calibration
 from daemon.guidance.store import CalibrationStore

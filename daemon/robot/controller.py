@@ -42,8 +42,8 @@ from calib.kinematics import (
     JointLimitError,
     UnreachablePoseError,
 )
-from daemon.config import RobotConfig
-from daemon.kinematics import robot_model_from_config
+from config.kinematics import robot_model_from_config
+from config.models import RobotConfig
 from daemon.robot.events import EventSink
 from daemon.robot.trajectory import JointTrajectory
 from drivers.axis import Axis

@@ -21,8 +21,8 @@ from types import FrameType
 import zenoh
 from zenoh import ext as zext
 
+from config.models import RobotConfig
 from daemon.audit import AuditLog
-from daemon.config import RobotConfig
 from daemon.endpoints import open_service_session
 from daemon.limits import request_limits
 from daemon.robot.controller import RobotController

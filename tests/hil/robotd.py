@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from daemon.config import load_config
+from config.models import load_config
 from daemon.robot.service import RobotService, run_until_signal
 
 

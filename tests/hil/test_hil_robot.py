@@ -19,8 +19,8 @@ import can
 import pytest
 import tomli_w
 
+from config.models import RobotConfig
 from daemon.audit import AuditLog
-from daemon.config import RobotConfig
 from daemon.robot.controller import HEARTBEAT_LOSS_PERIODS, RobotController
 from daemon.robot.events import EventSink
 from drivers.cia402 import State

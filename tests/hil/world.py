@@ -15,7 +15,7 @@ from contextlib import suppress
 from pathlib import Path
 from typing import Any
 
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 from simulators.cia402.control import truth_from_json
 from simulators.cia402.drive import DriveTruth
 from tests.hil.rig import PYTHON, ROOT

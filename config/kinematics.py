@@ -31,7 +31,7 @@ from calib.kinematics import (
     TrusKinematicsParams,
     UnreachablePoseError,
 )
-from daemon.config import RobotConfig
+from config.models import RobotConfig
 
 __all__ = [
     "ARM_DH",

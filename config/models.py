@@ -713,7 +713,7 @@ def load_config(path: Path) -> RobotConfig:
 
 
 def default_sim_text() -> str:
-    return resources.files("daemon").joinpath("sim.toml").read_text()
+    return resources.files("config").joinpath("sim.toml").read_text()
 
 
 def default_sim_config() -> RobotConfig:
