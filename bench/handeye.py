@@ -161,10 +161,9 @@ def _online_job(seed: int) -> dict[str, Any]:
     from contextlib import ExitStack
     from pathlib import Path
 
+    from client.stack import SimStack
     from config.models import RobotConfig, parse_config
     from daemon.handeye_files import HandEyeCalibration
-    from daemon.launch import prepare_sim_probe, start_guidance
-    from daemon.robot.service import RobotService
     from protocol.client import RobotClient, call
     from protocol.keys import Keys
     from protocol.messages import (
@@ -178,7 +177,6 @@ def _online_job(seed: int) -> dict[str, Any]:
     from protocol.results import HandEyeCalibrationResult
     from protocol.zenoh_config import ZenohSettings, open_session
     from simulators.fixed_probe_world import SimFixedProbeWorld
-    from simulators.robot_world import SimRobotWorld
     from tests.ports import free_port as port
 
     toml = Path(__file__).resolve().parents[1] / "config" / "sim_arm6.toml"
@@ -197,13 +195,10 @@ def _online_job(seed: int) -> dict[str, Any]:
     cfg = RobotConfig.model_validate(data)
     keys, me = Keys(cfg.system.name), "bench"
     with ExitStack() as stack:
-        world = prepare_sim_probe(cfg)
-        assert isinstance(world, SimFixedProbeWorld)
-        drives = stack.enter_context(SimRobotWorld(cfg))
-        robot_svc = stack.enter_context(RobotService(cfg))
-        assert robot_svc.session is not None
-        drives.publish_truth(robot_svc.session, robot_svc.keys)
-        start_guidance(stack, cfg, sim=True, world=world)
+        sim = stack.enter_context(SimStack(cfg))
+        world = sim.probe_world
+        if not isinstance(world, SimFixedProbeWorld):
+            raise RuntimeError("the arm6 configuration came up without the fixed probe")
         session = stack.enter_context(open_session(ZenohSettings(
             connect=list(cfg.zenoh.listen + cfg.guidance.zenoh.listen))))
         robot = RobotClient(session, client_id=me)

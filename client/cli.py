@@ -128,10 +128,11 @@ def robotd(
     insecure: InsecureOpt = False,
 ) -> None:
     """Run the robot service (owns the drives, the control loop and the safety supervisor)."""
-    from daemon.launch import run_robot
+    from client.stack import run_robot_service
 
     _setup_logging(verbose)
-    raise typer.Exit(_run_guarded(lambda: run_robot(_load(config, sim, insecure), sim=sim)))
+    raise typer.Exit(_run_guarded(
+        lambda: run_robot_service(_load(config, sim, insecure), sim=sim)))
 
 
 @app.command()
@@ -146,8 +147,8 @@ def up(
 ) -> None:
     """Start every service (and with --sim the simulated world) on this machine."""
     from client.demo import run_demo
-    from daemon.launch import Extra, run_services
-    from workstation.launch import start_workstation
+    from client.stack import Extra, run_services
+    from client.workstation_process import start_workstation
 
     _setup_logging(verbose, quiet=demo)
     cfg = _load(config, sim, insecure)
@@ -168,7 +169,7 @@ def guided(
     insecure: InsecureOpt = False,
 ) -> None:
     """Run the guidance service (frame grabber, calibrations, scans, targeting)."""
-    from daemon.launch import run_services
+    from client.stack import run_services
 
     _setup_logging(verbose)
     cfg = _load(config, sim, insecure)
@@ -199,8 +200,8 @@ def workstation(
 def _run_guarded(fn: Any) -> int:
     """Start-up failures a user can fix (insecure network config, an endpoint taken) as one
     clear line and exit code 2, not a traceback."""
+    from client.stack import ChildStartError
     from daemon.endpoints import EndpointTakenError
-    from daemon.launch import ChildStartError
     from daemon.security.check import InsecureConfigError
 
     try:

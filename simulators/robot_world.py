@@ -9,7 +9,8 @@ import json
 import logging
 import threading
 import time
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from typing import Any
 
 import zenoh
@@ -80,8 +81,17 @@ class SimRobotWorld:
             "states": [self.drives[j.name].truth().state.name for j in self.config.joints],
         }
 
-    def publish_truth(self, session: zenoh.Session, keys: Keys) -> None:
-        """Publish ``sim/robot/joints`` at ``truth_hz`` until the world closes."""
+    @contextmanager
+    def publishing_truth(self, session: zenoh.Session, keys: Keys) -> Iterator[None]:
+        """Publish ``sim/robot/joints`` at ``truth_hz`` while the context lasts: entered after
+        the session, it stops before the session closes."""
+        self._publish_truth(session, keys)
+        try:
+            yield
+        finally:
+            self.stop_truth()
+
+    def _publish_truth(self, session: zenoh.Session, keys: Keys) -> None:
         pub = session.declare_publisher(keys.sim("robot", "joints"))
 
         def run() -> None:
@@ -97,7 +107,7 @@ class SimRobotWorld:
         self._thread.start()
 
     def stop_truth(self) -> None:
-        """Stop publishing truth; call it before the session it publishes on closes."""
+        """Stop publishing truth (the end of :meth:`publishing_truth`; the world's close)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)

@@ -14,15 +14,13 @@ from typing import Any
 
 import zenoh
 
+from client.stack import SimStack
 from config.models import RobotConfig, parse_config
 from daemon.guidance.service import GuidanceService
-from daemon.launch import prepare_sim_probe, start_guidance
-from daemon.robot.service import RobotService
 from protocol.client import RobotClient
 from protocol.messages import RobotMode
 from protocol.zenoh_config import ZenohSettings, open_session
 from simulators.fixed_probe_world import SimFixedProbeWorld
-from simulators.robot_world import SimRobotWorld
 from tests.ports import free_port
 from tests.robot_rig import wait_for
 
@@ -56,17 +54,12 @@ class Arm6Rig:
         self.config = arm6_config(channel, tmp_path, **guidance)
         self.stack = ExitStack()
         try:
-            probe = prepare_sim_probe(self.config)
-            assert isinstance(probe, SimFixedProbeWorld)
-            self.world = self.stack.enter_context(SimRobotWorld(self.config))
-            self.robot_service = self.stack.enter_context(RobotService(self.config))
-            assert self.robot_service.session is not None
-            self.world.publish_truth(self.robot_service.session, self.robot_service.keys)
-            self.stack.callback(self.world.stop_truth)  # before the session closes
-            svc = start_guidance(self.stack, self.config, sim=True, world=probe)
-            assert isinstance(svc, GuidanceService)
-            self.guidance = svc
-            self.probe_world: SimFixedProbeWorld = probe
+            sim = self.stack.enter_context(SimStack(self.config))
+            self.world, self.robot_service = sim.world, sim.robot_service
+            if sim.guidance is None or not isinstance(sim.probe_world, SimFixedProbeWorld):
+                raise RuntimeError("an arm6 configuration needs the fixed probe's guidance")
+            self.guidance: GuidanceService = sim.guidance
+            self.probe_world: SimFixedProbeWorld = sim.probe_world
             endpoints = self.config.zenoh.listen + self.config.guidance.zenoh.listen
             self.session: zenoh.Session = self.stack.enter_context(
                 open_session(ZenohSettings(connect=endpoints))

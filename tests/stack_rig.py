@@ -10,10 +10,9 @@ from typing import Any
 
 import zenoh
 
+from client.stack import SimStack
 from config.models import RobotConfig
 from daemon.guidance.service import GuidanceService
-from daemon.launch import prepare_sim_probe, start_guidance
-from daemon.robot.service import RobotService
 from protocol.client import RobotClient, call
 from protocol.keys import Keys
 from protocol.messages import (
@@ -26,7 +25,6 @@ from protocol.messages import (
     SimSceneRequest,
 )
 from protocol.zenoh_config import ZenohSettings, open_session
-from simulators.robot_world import SimRobotWorld
 from tests.ports import free_port
 from tests.robot_rig import make_config, wait_for
 
@@ -62,15 +60,11 @@ class StackRig:
         self.config = stack_config(channel, tmp_path, **overrides)
         self.stack = ExitStack()
         try:
-            probe = prepare_sim_probe(self.config)
-            self.world = self.stack.enter_context(SimRobotWorld(self.config))
-            self.robot_service = self.stack.enter_context(RobotService(self.config))
-            assert self.robot_service.session is not None
-            self.world.publish_truth(self.robot_service.session, self.robot_service.keys)
-            self.stack.callback(self.world.stop_truth)  # before the session closes
-            svc = start_guidance(self.stack, self.config, sim=True, world=probe)
-            assert isinstance(svc, GuidanceService)
-            self.guidance = svc
+            sim = self.stack.enter_context(SimStack(self.config))
+            self.world, self.robot_service = sim.world, sim.robot_service
+            if sim.guidance is None:
+                raise RuntimeError("the simulated stack came up without its guidance service")
+            self.guidance: GuidanceService = sim.guidance
             endpoints = self.config.zenoh.listen + self.config.guidance.zenoh.listen
             self.session: zenoh.Session = self.stack.enter_context(
                 open_session(ZenohSettings(connect=endpoints))

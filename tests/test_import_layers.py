@@ -31,11 +31,7 @@ ALLOWED: dict[str, set[str]] = {
     "client": {"protocol", "calib", "drivers", "config", "daemon", "simulators", "workstation"},
 }
 
-KNOWN: dict[tuple[str, str], set[str]] = {
-    # the --sim assembly of the services still lives in daemon/launch.py
-    ("daemon", "simulators"): {"daemon.launch"},
-    ("workstation", "daemon"): {"workstation.launch"},
-}
+KNOWN: dict[tuple[str, str], set[str]] = {}
 
 
 def _imports() -> dict[str, set[str]]:
@@ -105,3 +101,15 @@ def test_no_import_circle_between_modules() -> None:
         if m not in state:
             visit(m)
     assert not cycles, "import circles: " + "; ".join(" -> ".join(c) for c in cycles[:5])
+
+
+def test_only_the_assembly_puts_services_and_simulators_together() -> None:
+    """client/stack.py is the one module that starts a service on simulated hardware: no other
+    module of the packages imports both a service and a simulator."""
+    services = ("daemon.robot.service", "daemon.guidance.service", "daemon.launch")
+    both = sorted(
+        mod for mod, targets in _imports().items()
+        if any(t.startswith(services) for t in targets)
+        and any(t.split(".")[0] == "simulators" for t in targets)
+    )
+    assert both == ["client.stack"], both

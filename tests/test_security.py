@@ -724,8 +724,8 @@ def test_the_cli_connects_where_the_identity_file_says(
 def test_up_refuses_one_identity_for_two_services(
     ident: SecurityLayout, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from client.stack import run_services
     from config.models import default_sim_config
-    from daemon.launch import run_services
 
     monkeypatch.setenv("TRUSBOT_ZENOH_CONFIG", str(ident.config("robot")))
     with pytest.raises(InsecureConfigError, match=r"\[guidance.zenoh\] config_file"):

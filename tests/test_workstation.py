@@ -526,8 +526,8 @@ def test_workstation_command_is_on_the_cli() -> None:
 def test_up_can_leave_the_workstation_out(monkeypatch: pytest.MonkeyPatch, value: str) -> None:
     from contextlib import ExitStack
 
+    from client.workstation_process import PORT_ENV, start_workstation
     from config.models import default_sim_config
-    from workstation.launch import PORT_ENV, start_workstation
 
     monkeypatch.setenv(PORT_ENV, value)
     with ExitStack() as stack:

@@ -30,7 +30,7 @@ DEFAULT_PORT = 8447
 
 def _workstation_process(settings_json: str, system: str, host: str, port: int,
                          token: str, parent_pid: int) -> None:
-    become_child(parent_pid)  # dies with `up` (daemon/supervise.py)
+    become_child(parent_pid)  # dies with `up` (daemon/supervise.py, client/stack.py)
     logging.basicConfig(level=logging.WARNING,
                         format="%(asctime)s %(levelname)s workstation %(name)s: %(message)s")
     from workstation.server import serve_forever
