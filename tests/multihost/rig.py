@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -154,6 +155,51 @@ class Hosts:
         with self._lock:
             got = self._state
         return got is not None and got[1].mode is not RobotMode.STARTING
+
+    def start_guidance(self) -> None:
+        """``trusbot guided --sim`` on the guidance host, until it logs that it is up."""
+        mark = len(self.log_text("guided"))
+        self.start("guided", "guidance",
+                   [self.trusbot(), "guided", "--sim", "-c", str(self.config)])
+        proc = self.procs["guided"]
+
+        def up() -> bool:
+            if proc.poll() is not None:
+                raise AssertionError(f"guided ended ({proc.returncode}):\n{self.log('guided')}")
+            return "guidance service up" in self.log_text("guided")[mark:]
+
+        _wait(up, 120.0, "the guidance service's start-up")
+
+    def seed_probe_calibration(self) -> str:
+        """The simulated probe's TRUE calibration stored as the active one in the guidance
+        host's store before it starts (tests/stack_rig.py's ``store_truth_probe``): a scan
+        needs one, and a calibration job is not what these tests measure."""
+        from client.stack import prepare_sim_probe
+        from config.models import load_config
+        from daemon.guidance.store import CalibrationStore
+        from tests.stack_rig import TRUTH_GATES
+
+        config = load_config(self.config)
+        world: Any = prepare_sim_probe(config)
+        try:
+            pm = world.probe
+            depths = sorted({60.0, 80.0, float(config.guidance.grabber.depth_mm)})
+            result = {"T_P_I": pm.T_P_I.tolist(), "isocenter_px": list(pm.isocenter_px),
+                      "scales_mm_per_px": {f"{d:g}": list(pm.scales(d)) for d in depths},
+                      "residual_rms_mm": 0.0}
+        finally:
+            world.close()
+        store = CalibrationStore(self.folder / config.guidance.storage_dir)
+        return store.save("probe", result, {"source": "simulator truth (multihost test)",
+                                            "gates": TRUTH_GATES})
+
+    def read_line(self, proc: subprocess.Popen[str], timeout_s: float) -> str:
+        """The next line ``proc`` prints (its stdout a pipe), or an AssertionError."""
+        assert proc.stdout is not None
+        ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+        if not ready:
+            raise AssertionError(f"no line within {timeout_s:g} s:\n{self.log('ws')}")
+        return proc.stdout.readline().strip()
 
     def start_ws(self, action: str, *args: str) -> subprocess.Popen[str]:
         """The workstation host's client (tests/multihost/ws_client.py); ``move`` returns

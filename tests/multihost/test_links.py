@@ -18,7 +18,9 @@ import time
 import pytest
 
 from config.models import load_config
-from protocol.messages import RobotMode
+from drivers.volume_io import read_volume
+from protocol.messages import JobState, JobStatus, RobotMode
+from protocol.results import ScanResult
 from tests.multihost.rig import Hosts
 
 pytestmark = [pytest.mark.multihost, pytest.mark.timeout(300)]
@@ -96,3 +98,49 @@ def test_a_restarted_robot_host_comes_back_disabled_with_its_audit_log(hosts: Ho
     assert not st.homed
     assert all(j.drive.cia402_state != "operation_enabled" for j in st.joints)
     assert hosts.audit().startswith(before)  # appended to, never rewritten
+
+
+def test_the_guidance_host_cut_during_a_scan_stops_the_robot_and_keeps_the_frames(
+        hosts: Hosts) -> None:
+    """The guidance service moves the robot for its scan (a delegate, beating on its own
+    name): its host cut off, the robot stops within the dead-man bound; the job fails, the
+    frames acquired so far are saved, and the workstation is told why once it reaches the
+    guidance host again."""
+    deadman_ms = load_config(hosts.config).access.deadman_timeout_ms
+    hosts.seed_probe_calibration()
+    hosts.start_robot()
+    hosts.start_guidance()
+    ws = hosts.start_ws("scan")
+    line = hosts.read_line(ws, 120.0)
+    assert line.startswith("READY "), (line, hosts.log("ws"), hosts.log("guided"))
+    _wait_moving(hosts)
+    t_lost = time.time()
+    hosts.link("guidance", up=False)
+    ev = hosts.wait_stopped(t_lost)
+    stop_ms = (ev.wall_time - t_lost) * 1e3
+    print(f"guidance cut: stopped {stop_ms:.0f} ms after the loss")
+    assert stop_ms <= deadman_ms + ALLOWANCE_MS, stop_ms
+    hosts.wait_mode(RobotMode.STOPPED)
+    assert "guidance silent" in hosts.audit(), hosts.audit()[-2000:]
+    time.sleep(1.0)
+    hosts.link("guidance", up=True)
+    line = hosts.read_line(ws, 60.0)
+    assert line.startswith("END "), line
+    st = JobStatus.model_validate_json(line[4:])
+    assert st.progress.state in (JobState.FAILED, JobState.CANCELLED), st.progress
+    assert st.progress.message, st.progress  # the workstation is told why
+    assert isinstance(st.result, ScanResult) and st.result.outcome != "complete", st.result
+    assert 0 < st.result.frames < st.result.planned_frames
+    # the guidance host's file (one file system here), relative to its working folder
+    vol = read_volume(hosts.folder / st.result.path)
+    assert vol.data.any()
+    assert hosts.state().mode is RobotMode.STOPPED  # nothing moved on by itself
+
+
+def _wait_moving(hosts: Hosts) -> None:
+    """Until the scan's robot moves (a state at most 0.1 s old says so; a step's move lasts
+    longer): the cut then catches a motion the guidance service commands."""
+    deadline = time.monotonic() + 20.0
+    while hosts.state(max_age_s=0.1).mode is not RobotMode.MOVING:
+        assert time.monotonic() < deadline, "the scan's robot never moved"
+        time.sleep(0.005)

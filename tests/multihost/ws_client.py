@@ -3,8 +3,10 @@ multihost rig: ``python -m tests.multihost.ws_client CONFIG ACTION``.
 
 ``move``: declare presence, take control, clear a latched stop, enable, home if needed, start a
 slow long move, print ``READY``, then keep reading the state (which renews nothing: only the
-dead-man's beats keep the motion alive) until killed. ``rtt N``: print the median and p99 of N
-``state`` round trips, in ms, as JSON."""
+dead-man's beats keep the motion alive) until killed. ``scan``: the same preparation, then a
+long rotary scan through the guidance service; ``READY <job id>`` once it has frames, then
+``END <JobStatus JSON>`` when the job has ended (polling through any link loss). ``rtt N``:
+print the median and p99 of N ``state`` round trips, in ms, as JSON."""
 
 from __future__ import annotations
 
@@ -15,8 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from protocol.client import RobotClient
-from protocol.messages import RobotMode
+from protocol.client import GuidanceClient, RobotClient
+from protocol.errors import TrusbotError
+from protocol.messages import JobReply, JobRequest, JobsReply, JobState, RobotMode, ScanRequest
 from protocol.zenoh_config import ZenohSettings, open_session
 
 #: A long, slow move: seconds of motion at 0.2 of the joints' speeds.
@@ -36,7 +39,7 @@ def _ready(c: RobotClient) -> None:
             time.sleep(0.2)
 
 
-def move(c: RobotClient) -> None:
+def _prepare(c: RobotClient) -> None:
     c.take_control("multihost test: this workstation moves the robot")
     st = c.state()
     if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
@@ -45,6 +48,39 @@ def move(c: RobotClient) -> None:
         c.enable()
     if not c.state().homed:
         c.wait_motion(c.home().move_id, timeout_s=60.0)
+
+
+def scan(c: RobotClient) -> None:
+    _prepare(c)
+    g = GuidanceClient(c.session, "sim", "ws1", timeout_s=5.0)
+    # slow steps (4° at 0.1 of the joints' speed: most of a step's time is motion), so that a
+    # link cut catches the guidance service's move
+    r = g.call("scan", ScanRequest(client="ws1", kind="rotary", start=-40.0, stop=40.0,
+                                   step=4.0, speed_scale=0.1, name="mh-scan"), JobReply)
+    job_id = r.job.progress.job_id
+    while True:
+        st = g.call("jobs", JobRequest(client="ws1", job_id=job_id), JobsReply).jobs[0]
+        if st.progress.state is not JobState.RUNNING:
+            print(f"END {st.model_dump_json()}", flush=True)
+            return
+        if st.progress.fraction > 0.1:
+            break
+        time.sleep(0.1)
+    print(f"READY {job_id}", flush=True)
+    while True:
+        try:
+            st = g.call("jobs", JobRequest(client="ws1", job_id=job_id), JobsReply).jobs[0]
+        except TrusbotError:
+            time.sleep(0.5)  # the guidance host unreachable: ask again
+            continue
+        if st.progress.state is not JobState.RUNNING:
+            print(f"END {st.model_dump_json()}", flush=True)
+            return
+        time.sleep(0.3)
+
+
+def move(c: RobotClient) -> None:
+    _prepare(c)
     q = [j.position for j in c.state().joints]
     goal = FAR if abs(q[2]) < math.radians(45) else NEAR
     c.move_joints(goal, speed_scale=0.2, watchdog_s=60.0)
@@ -74,6 +110,8 @@ def main() -> None:
         _ready(c)
         if action == "move":
             move(c)
+        elif action == "scan":
+            scan(c)
         elif action == "rtt":
             rtt(c, int(sys.argv[3]))
         token.undeclare()
