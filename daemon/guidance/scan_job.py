@@ -92,8 +92,10 @@ def slice_calibration(store: CalibrationStore, depth_mm: float,
 
 
 def scans_dir(config: RobotConfig) -> Path:
-    """Where the scans' NRRD files are stored (``<storage_dir>/scans/<name>.nrrd``)."""
-    return Path(config.guidance.storage_dir) / "scans"
+    """Where the scans' NRRD files are stored (``<storage_dir>/scans/<name>.nrrd``), absolute:
+    a scan's result names its file on the guidance host whatever the client's working folder
+    (a relative ``storage_dir`` is the service's working folder's)."""
+    return Path(config.guidance.storage_dir).resolve() / "scans"
 
 
 @dataclass(frozen=True)

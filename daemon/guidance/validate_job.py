@@ -187,7 +187,7 @@ class _Sub(JobContext):
 def report_dir(storage_dir: Path | str, name: str) -> Path:
     """``<storage_dir>/reports/<name>``: a request names its report, never a path (``name``
     is a validated chunk, ``protocol.messages.Name``)."""
-    return Path(storage_dir) / "reports" / name
+    return Path(storage_dir).resolve() / "reports" / name
 
 
 def run_validation(

@@ -131,8 +131,7 @@ def test_the_guidance_host_cut_during_a_scan_stops_the_robot_and_keeps_the_frame
     assert st.progress.message, st.progress  # the workstation is told why
     assert isinstance(st.result, ScanResult) and st.result.outcome != "complete", st.result
     assert 0 < st.result.frames < st.result.planned_frames
-    # the guidance host's file (one file system here), relative to its working folder
-    vol = read_volume(hosts.folder / st.result.path)
+    vol = read_volume(st.result.path)  # the guidance host's file (one file system here)
     assert vol.data.any()
     assert hosts.state().mode is RobotMode.STOPPED  # nothing moved on by itself
 
