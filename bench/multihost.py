@@ -14,7 +14,11 @@ clock; the same machine), p50/p99/max. Goal: p99 <= 250 ms each way (``[access]
 deadman_timeout_ms`` 200 ms + the loop). ``false_stops``: stops while no client was lost
 (goal 0). ``rtt_ms``: ``state`` round trips from the workstation host across the bridge, and
 the same client on the robot host itself (the same TLS, no link) as the baseline, with their
-ratio.
+ratio. ``motion`` (``--motion-s S``): the workstation moves the robot back and forth for S
+seconds; ``false_stops`` counts the robot's stops then (no client was lost: goal 0) and
+``state_gap_ms`` the longest gap between two states received here. Under
+``MULTIHOST_NETEM`` (scripts/multihost) every link delays and drops as it says, which the JSON
+records as ``netem``.
 """
 
 from __future__ import annotations
@@ -68,6 +72,30 @@ def losses(hosts: Hosts, how: str, n: int) -> tuple[list[float], int]:
     return out, false_stops
 
 
+def motion(hosts: Hosts, seconds: float) -> dict[str, Any]:
+    """Moves for ``seconds`` with no client lost: the stops counted are false ones."""
+    t0 = time.time()
+    gaps: list[float] = []
+    last = time.monotonic()
+    seen = None
+    ws = hosts.start_ws("moves", str(seconds))
+    while ws.poll() is None:
+        st = hosts.latest()
+        if st is not None and st[1] is not seen:
+            gaps.append((st[0] - last) * 1e3)
+            last, seen = st[0], st[1]
+        time.sleep(0.005)
+    assert ws.stdout is not None
+    report = json.loads(ws.stdout.read().strip().splitlines()[-1])
+    hosts.end("ws")
+    stops = [ev for ev in list(hosts.events)
+             if ev.kind == "state" and ev.details.get("new") == "stopped" and ev.wall_time >= t0]
+    return {"seconds": seconds, "moves": report["moves"], "false_stops": len(stops),
+            "moves_not_done": report["stopped"], "errors": report["errors"],
+            "state_gap_ms": max(gaps[1:], default=0.0),
+            "stop_reasons": [ev.message for ev in stops][:5]}
+
+
 def rtt(hosts: Hosts, host: str, n: int) -> dict[str, float]:
     argv = [sys.executable, "-m", "tests.multihost.ws_client",
             str(hosts.layout.config("ws1")), "rtt", str(n)]
@@ -81,6 +109,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=10, help="losses of each kind")
     ap.add_argument("--rtt", type=int, default=300, help="state round trips per host")
+    ap.add_argument("--motion-s", type=float, default=60.0,
+                    help="seconds of motion with no client lost (false stops)")
+    ap.add_argument("--no-losses", action="store_true", help="only the motion and round trips")
     args = ap.parse_args()
     if not available():
         sys.exit("bench/multihost.py runs inside scripts/multihost --bench (root)")
@@ -88,11 +119,16 @@ def main() -> None:
         hosts = Hosts(Path(d))
         try:
             hosts.start_robot()
-            out: dict[str, Any] = {"stop_ms": {}, "false_stops": 0}
-            for how in ("cable", "SIGSTOP", "SIGKILL"):
-                stops, false_stops = losses(hosts, how, args.n)
-                out["stop_ms"][how] = _summary(stops)
-                out["false_stops"] += false_stops
+            out: dict[str, Any] = {"netem": os.environ.get("TRUSBOT_MULTIHOST_NETEM"),
+                                   "stop_ms": {}, "false_stops": 0}
+            if not args.no_losses:
+                for how in ("cable", "SIGSTOP", "SIGKILL"):
+                    stops, false_stops = losses(hosts, how, args.n)
+                    out["stop_ms"][how] = _summary(stops)
+                    out["false_stops"] += false_stops
+            if args.motion_s > 0:
+                out["motion"] = motion(hosts, args.motion_s)
+                out["false_stops"] += out["motion"]["false_stops"]
             link, local = rtt(hosts, "ws", args.rtt), rtt(hosts, "robot", args.rtt)
             out["rtt_ms"] = {"across_bridge": link, "same_host": local,
                              "ratio_p50": link["p50"] / local["p50"]}

@@ -89,6 +89,11 @@ class Hosts:
                 raise AssertionError(f"no robot state within {max_age_s:g} s here")
             time.sleep(0.02)
 
+    def latest(self) -> tuple[float, RobotState] | None:
+        """(receive time, state) of the latest published state received here."""
+        with self._lock:
+            return self._state
+
     def wait_mode(self, mode: RobotMode, timeout_s: float = 2.0) -> RobotState:
         """The first published state in ``mode`` within ``timeout_s`` (states come at the
         publisher's rate; one read just after an event may be the one before it)."""

@@ -90,6 +90,27 @@ def move(c: RobotClient) -> None:
         time.sleep(0.1)
 
 
+def moves(c: RobotClient, seconds: float) -> None:
+    """Back and forth for ``seconds``; print ``{"moves": n, "stopped": k, "errors": [...]}``:
+    ``stopped`` counts moves that did not end done (a stop nobody asked for), each then
+    cleared and the robot re-enabled, as a person would."""
+    _prepare(c)
+    n, stopped, errors = 0, 0, []
+    t_end = time.monotonic() + seconds
+    goal = FAR
+    while time.monotonic() < t_end:
+        try:
+            r = c.move_joints(goal, speed_scale=0.5, watchdog_s=60.0)
+            c.wait_motion(r.move_id, timeout_s=120.0)
+            n += 1
+        except TrusbotError as exc:
+            stopped += 1
+            errors.append(str(exc)[:200])
+            _prepare(c)
+        goal = NEAR if goal is FAR else FAR
+    print(json.dumps({"moves": n, "stopped": stopped, "errors": errors[:5]}), flush=True)
+
+
 def rtt(c: RobotClient, n: int) -> None:
     out: list[float] = []
     for _ in range(n + 10):
@@ -112,6 +133,8 @@ def main() -> None:
             move(c)
         elif action == "scan":
             scan(c)
+        elif action == "moves":
+            moves(c, float(sys.argv[3]))
         elif action == "rtt":
             rtt(c, int(sys.argv[3]))
         token.undeclare()
