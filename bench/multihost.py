@@ -86,7 +86,10 @@ def motion(hosts: Hosts, seconds: float) -> dict[str, Any]:
             last, seen = st[0], st[1]
         time.sleep(0.005)
     assert ws.stdout is not None
-    report = json.loads(ws.stdout.read().strip().splitlines()[-1])
+    lines = ws.stdout.read().strip().splitlines()
+    if not lines:
+        raise RuntimeError(f"the workstation's moves ended without a report:\n{hosts.log('ws')}")
+    report = json.loads(lines[-1])
     hosts.end("ws")
     stops = [ev for ev in list(hosts.events)
              if ev.kind == "state" and ev.details.get("new") == "stopped" and ev.wall_time >= t0]
