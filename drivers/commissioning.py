@@ -14,10 +14,12 @@ from typing import Any
 
 import canopen
 
-from drivers.drive_api import IDENTITY_ADDRESSES, identity_differences, identity_label
-
-NMT_STATES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
-"""Heartbeat state byte (CiA 301) -> name."""
+from drivers.drive_api import (
+    IDENTITY_ADDRESSES,
+    NMT_STATES,
+    identity_differences,
+    identity_label,
+)
 
 
 @dataclass

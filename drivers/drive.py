@@ -30,6 +30,8 @@ import canopen
 
 from drivers.cia402 import decode_state
 from drivers.drive_api import (
+    NMT_OPERATIONAL,
+    NMT_STATES,
     Cia402DriveBase,
     DriveContext,
     DriveLimits,
@@ -160,6 +162,18 @@ class Cia402Drive(Cia402DriveBase):
     @property
     def nmt_state(self) -> int | None:
         return self._nmt_state
+
+    def nmt_problem(self) -> str | None:
+        """The node's NMT state from its last heartbeat when it is not OPERATIONAL: a
+        pre-operational or stopped node ignores the controller's RPDOs and sends no TPDO, and a
+        boot-up says it restarted with its configuration lost (CiA 301). None while OPERATIONAL
+        or before any heartbeat (the silence supervision covers that)."""
+        with self._lock:
+            st = self._nmt_state
+        if st is None or st == NMT_OPERATIONAL:
+            return None
+        what = NMT_STATES.get(st, f"0x{st:02X}")
+        return f"NMT state {what}, not operational: it no longer takes the controller's PDOs"
 
     # ----------------------------------------------------------------- object access
     def _read_object(self, index: int, sub: int | None = None) -> int:

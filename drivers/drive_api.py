@@ -43,6 +43,10 @@ from drivers.cia402 import (
 )
 from drivers.errors import DriverOperationError, DriverTimeoutError, LimitMismatchError
 
+NMT_STATES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
+"""Heartbeat state byte (CiA 301) -> name."""
+NMT_OPERATIONAL = 0x05
+
 
 @dataclass(frozen=True)
 class Feedback:
@@ -246,6 +250,8 @@ class Drive(Protocol):
 
     def pdo_differences(self) -> list[str]: ...
 
+    def nmt_problem(self) -> str | None: ...
+
     def verify_limits(self, expected: DriveLimits) -> None: ...
 
     def send_rpdo(self) -> None: ...
@@ -358,6 +364,12 @@ class Cia402DriveBase(abc.ABC):
         """The drive's process-data configuration read back against what the controller
         needs, one line per object that differs. A transport without PDOs: none."""
         return []
+
+    def nmt_problem(self) -> str | None:
+        """Why the drive, by its own last word, no longer exchanges process data with the
+        controller (a CAN node out of NMT OPERATIONAL), or None. A transport without NMT
+        (serial: every poll is a request and its answer): None."""
+        return None
 
     def read_limits(self) -> DriveLimits:
         values = {

@@ -206,6 +206,86 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
     assert {m.arbitration_id - 0x200 for m in qs} == {homed.node(n) for n in JOINTS}
 
 
+NMT_PRE_OPERATIONAL, NMT_START, NMT_RESET_NODE = 0x80, 0x01, 0x81
+SCHEDULING_S = 0.1
+"""A loop period and the scheduling of a shared machine, beyond what the rule states."""
+
+
+def _deaf(rig: Rig, t0: float) -> float:
+    """The controller's own deaf time since ``t0`` (protocol.presence.Listening): the rules
+    do not count it, so the bounds add it."""
+    return rig.c.listening.deaf(t0, time.monotonic())
+
+
+def _quick_stops_since(rig: Rig, t0: float) -> set[int]:
+    rig.recorder.flush()
+    return {
+        m.arbitration_id - 0x200
+        for _, m in rig.recorder.since(t0)
+        if m.arbitration_id in {0x200 + rig.node(n) for n in JOINTS}
+        and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW
+    }
+
+
+def test_4_a_drive_out_of_operational_faults_and_stops_all(homed: Rig) -> None:
+    """A drive another NMT master put into PRE-OPERATIONAL beats on but takes no RPDO and sends
+    no TPDO: the loop would steer on its last feedback. FAULT within the heartbeat bound (its
+    next heartbeat says so), every drive quick-stopped, and no clear while it stays there."""
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    homed.recorder.send(0x000, bytes([NMT_PRE_OPERATIONAL, homed.node("rx")]))
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
+    detect = time.monotonic() - t0
+    hb = homed.config.drive.heartbeat_ms / 1000.0
+    assert detect < hb + SCHEDULING_S + _deaf(homed, t0), detect  # the next heartbeat
+    assert any("rx" in f.message and "pre-operational" in f.message
+               for f in homed.c.state().faults), homed.c.state().faults
+    assert _quick_stops_since(homed, t0) >= {homed.node(n) for n in ("ry", "rz", "d")}
+    for name in JOINTS:  # rx holds its last target: it gets no new one
+        wait_for(lambda n=name: abs(homed.world.truth(n).velocity_counts_per_s) < 1.0,
+                 timeout_s=3.0, what=f"{name} at rest")
+    with pytest.raises(FaultError, match=r"rx: NMT state pre-operational"):
+        homed.c.clear_fault("test")
+    homed.recorder.send(0x000, bytes([NMT_START, homed.node("rx")]))  # its configuration kept
+    wait_for(lambda: homed.c.axes[1].drive.nmt_problem() is None, timeout_s=3.0,
+             what="rx operational again")
+    homed.c.clear_fault("test")
+    assert homed.c.mode is RobotMode.DISABLED
+
+
+def test_4_a_restarted_drive_is_never_cleared_into_use(rig: Rig) -> None:
+    """A drive that reset (its boot-up on the bus) has lost what the start-up configured in
+    it (its heartbeat among it): FAULT, and clear_fault refuses until the service is
+    restarted and configures it again."""
+    t0 = time.monotonic()
+    rig.recorder.send(0x000, bytes([NMT_RESET_NODE, rig.node("rz")]))
+    wait_for(lambda: rig.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
+    assert time.monotonic() - t0 < rig.config.drive.heartbeat_ms / 1000.0 + SCHEDULING_S + \
+        _deaf(rig, t0)
+    assert any("rz" in f.message and ("boot-up" in f.message or "pre-operational" in f.message)
+               for f in rig.c.state().faults), rig.c.state().faults
+    time.sleep(0.5)
+    with pytest.raises(FaultError, match=r"rz still silent|Restart the robot service"):
+        rig.c.clear_fault("test")
+    assert rig.c.mode is RobotMode.FAULT
+
+
+def test_4_process_data_that_stops_while_heartbeats_go_on_faults(homed: Rig) -> None:
+    """A drive that beats but no longer answers SYNC: FAULT once its TPDOs are older than the
+    heartbeat-loss bound, every drive quick-stopped."""
+    homed.c.move_joints("test", _deg(30, 20, 80, 90), 1.0, 30.0)
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    homed.world.drive("d").mute_pdos(True)
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
+    detect = time.monotonic() - t0
+    limit = HEARTBEAT_LOSS_PERIODS * homed.config.drive.heartbeat_ms / 1000.0
+    assert detect < limit + SCHEDULING_S + _deaf(homed, t0), detect
+    assert any("no process data" in f.message for f in homed.c.state().faults)
+    assert _quick_stops_since(homed, t0) >= {homed.node(n) for n in JOINTS}
+
+
 def _hold_the_gil(seconds: float) -> float:
     """Stall this whole process (every Python thread: the control loop, the bus's receive
     thread, the in-process drives) for at least ``seconds`` with one C call that never

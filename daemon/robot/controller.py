@@ -448,8 +448,24 @@ class RobotController:
                         tag="silent",
                     )
                 continue
+            problem = ax.drive.nmt_problem()  # beating, but out of OPERATIONAL: no PDOs
+            if problem is not None:
+                if not self._has_fault(ax.name, "nmt"):
+                    self._fault(ax.name, None, f"{ax.name} (node {ax.drive.node_id}): {problem}",
+                                tag="nmt")
+                continue
             fb = ax.drive.feedback
             if fb is None:
+                continue
+            # process data that stopped while the heartbeats go on (a PDO disabled by another
+            # tool, a SYNC the drive no longer answers): the loop would steer on old feedback
+            fb_age = now - fb.mono_time
+            if fb_age > limit and self.listening.silence(fb.mono_time, now) > limit:
+                if not self._has_fault(ax.name, "stale"):
+                    self._fault(ax.name, None,
+                                f"{ax.name} (node {ax.drive.node_id}): no process data for "
+                                f"{fb_age * 1e3:.0f} ms (> {HEARTBEAT_LOSS_PERIODS} heartbeat "
+                                "periods) while its heartbeats go on", tag="stale")
                 continue
             st = fb.state
             if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
@@ -905,6 +921,12 @@ class RobotController:
         ]
         if silent:
             raise FaultError(f"cannot clear: {', '.join(silent)} still silent", {"joints": silent})
+        out_of_op = [f"{ax.name}: {p}" for ax in self.axes if (p := ax.drive.nmt_problem())]
+        if out_of_op:  # restarted or reset: its start-up configuration may be gone
+            raise FaultError(
+                "cannot clear: " + "; ".join(out_of_op) + ". Restart the robot service: its "
+                "start-up configures the drives again (limits, PDOs) and checks them",
+                {"joints": [p.split(":", 1)[0] for p in out_of_op]})
         try:
             for ax in self.axes:
                 ax.drive.clear_latched()  # a latched impossible statusword: read afresh below

@@ -7,10 +7,11 @@ in-process drive: read its true state, make it silent, raise an EMCY, widen an o
 side stays real (kernel CAN frames); only the simulator's back door goes through the pipe.
 
 Requests: ``{"op": OP, "node": N, ...}`` with OP one of ``truth``, ``go_silent`` (``silent``,
-``deaf``), ``raise_emcy`` (``code``, ``fault``, ``persistent``), ``clear_fault_cause``
-(``code``), ``set_od`` (``index``, ``subindex``, ``value``), and, where the process offers it,
-``power_cycle`` (``seed``, ``encoder_noise_counts``, ``position_counts``: the drive switched
-off and on again, a fresh one with these settings, booting on the bus). Replies: ``{"ok":
+``deaf``), ``mute_pdos`` (``muted``), ``raise_emcy`` (``code``, ``fault``, ``persistent``),
+``clear_fault_cause`` (``code``), ``set_od`` (``index``, ``subindex``, ``value``), and, where
+the process offers it, ``power_cycle`` (``seed``, ``encoder_noise_counts``,
+``position_counts``: the drive switched off and on again, a fresh one with these settings,
+booting on the bus). Replies: ``{"ok":
 true, "truth": {...}}`` or ``{"ok": false, "error": "..."}``.
 """
 
@@ -30,7 +31,8 @@ from simulators.cia402.statemachine import State402
 
 log = logging.getLogger(__name__)
 
-OPS = ("truth", "go_silent", "raise_emcy", "clear_fault_cause", "set_od", "power_cycle")
+OPS = ("truth", "go_silent", "mute_pdos", "raise_emcy", "clear_fault_cause", "set_od",
+       "power_cycle")
 #: ``power_cycle(node, request)``: replaces the drive of ``node`` in the mapping by a fresh one
 PowerCycle = Callable[[int, Mapping[str, Any]], None]
 
@@ -68,6 +70,8 @@ def handle(
             drive = drives[node]
         elif op == "go_silent":
             drive.go_silent(bool(req.get("silent", True)), deaf=bool(req.get("deaf", False)))
+        elif op == "mute_pdos":
+            drive.mute_pdos(bool(req.get("muted", True)))
         elif op == "raise_emcy":
             drive.raise_emcy(
                 int(req["code"]),

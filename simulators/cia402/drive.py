@@ -410,6 +410,7 @@ class SimDrive:
         self._refused = 0
         self._internal_errors = 0
         self._deaf = False
+        self._pdos_muted = False
         self._reset_application_state()
 
         # Communication state.
@@ -502,6 +503,13 @@ class SimDrive:
             self._check_open()
             self._network.silent = bool(silent)
             self._deaf = bool(silent and deaf)
+
+    def mute_pdos(self, muted: bool = True) -> None:
+        """Stop (or resume) sending TPDOs at SYNC while the heartbeat, SDO and EMCY go on: a
+        drive that no longer answers SYNC, or whose TPDO another tool disabled."""
+        with self._lock:
+            self._check_open()
+            self._pdos_muted = bool(muted)
 
     def raise_emcy(self, code: int, fault: bool = True, *, persistent: bool = False) -> None:
         """Raise an error: EMCY ``code`` and, if ``fault``, the fault reaction and FAULT state.
@@ -921,7 +929,7 @@ class SimDrive:
             self._sync_period_s = cycle_us * 1e-6
         # Inputs are sampled at the SYNC (TPDOs first), then outputs received before it apply.
         for pdo in self._tpdos:
-            if pdo.trans_type > 240:
+            if pdo.trans_type > 240 or self._pdos_muted:
                 continue
             data = self._encode_pdo(pdo)
             if pdo.trans_type == 0:

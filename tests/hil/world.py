@@ -78,6 +78,9 @@ class RemoteDrive:
     def go_silent(self, silent: bool = True, *, deaf: bool = False) -> None:
         self.call("go_silent", silent=silent, deaf=deaf)
 
+    def mute_pdos(self, muted: bool = True) -> None:
+        self.call("mute_pdos", muted=muted)
+
     def raise_emcy(self, code: int, fault: bool = True, *, persistent: bool = False) -> None:
         self.call("raise_emcy", code=code, fault=fault, persistent=persistent)
 
