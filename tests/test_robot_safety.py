@@ -238,7 +238,8 @@ def test_4_a_drive_out_of_operational_faults_and_stops_all(homed: Rig) -> None:
     wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
     detect = time.monotonic() - t0
     hb = homed.config.drive.heartbeat_ms / 1000.0
-    assert detect < hb + SCHEDULING_S + _deaf(homed, t0), detect  # the next heartbeat
+    # the next heartbeat says so: one period, plus one of phase and lateness (as test_4 above)
+    assert detect < 2 * hb + SCHEDULING_S + _deaf(homed, t0), detect
     assert any("rx" in f.message and "pre-operational" in f.message
                for f in homed.c.state().faults), homed.c.state().faults
     assert _quick_stops_since(homed, t0) >= {homed.node(n) for n in ("ry", "rz", "d")}
@@ -261,8 +262,8 @@ def test_4_a_restarted_drive_is_never_cleared_into_use(rig: Rig) -> None:
     t0 = time.monotonic()
     rig.recorder.send(0x000, bytes([NMT_RESET_NODE, rig.node("rz")]))
     wait_for(lambda: rig.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
-    assert time.monotonic() - t0 < rig.config.drive.heartbeat_ms / 1000.0 + SCHEDULING_S + \
-        _deaf(rig, t0)
+    assert time.monotonic() - t0 < 2 * rig.config.drive.heartbeat_ms / 1000.0 + SCHEDULING_S \
+        + _deaf(rig, t0)
     assert any("rz" in f.message and ("boot-up" in f.message or "pre-operational" in f.message)
                for f in rig.c.state().faults), rig.c.state().faults
     time.sleep(0.5)
@@ -281,7 +282,8 @@ def test_4_process_data_that_stops_while_heartbeats_go_on_faults(homed: Rig) -> 
     wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
     detect = time.monotonic() - t0
     limit = HEARTBEAT_LOSS_PERIODS * homed.config.drive.heartbeat_ms / 1000.0
-    assert detect < limit + SCHEDULING_S + _deaf(homed, t0), detect
+    hb = homed.config.drive.heartbeat_ms / 1000.0
+    assert detect < limit + hb + SCHEDULING_S + _deaf(homed, t0), detect
     assert any("no process data" in f.message for f in homed.c.state().faults)
     assert _quick_stops_since(homed, t0) >= {homed.node(n) for n in JOINTS}
 
