@@ -172,6 +172,20 @@ def test_3_limit_readback_mismatch_blocks_enable(rig: Rig) -> None:
     )
 
 
+def test_3_a_pdo_configuration_changed_since_start_up_blocks_enable(rig: Rig) -> None:
+    """The drive's firmware (or a tool) changed its TPDO2 to every 5th SYNC after the start-up
+    configured it: enable reads the PDOs back and refuses, naming the drive and the object;
+    no drive is powered."""
+    rig.world.drive("rz").set_od(0x1801, 2, 5)
+    with pytest.raises(WrongStateError, match=r"rz \(node \d+\): 0x1801:2 transmission type is 5"):
+        rig.c.enable("test")
+    assert rig.c.mode is RobotMode.DISABLED
+    assert all(rig.world.truth(n).state is not ENABLED for n in JOINTS)
+    rig.world.drive("rz").set_od(0x1801, 2, 1)
+    rig.c.enable("test")
+    assert rig.c.mode is RobotMode.ENABLED
+
+
 def test_3_fault_reaction_mismatch_blocks_enable(rig: Rig) -> None:
     rig.world.drive("ry").set_od(0x605E, 0, 0)  # fault reaction: free-wheel instead of ramp
     with pytest.raises(WrongStateError, match=r"fault_reaction_option \(0x605E\) is 0"):

@@ -147,6 +147,10 @@ class IdentityMismatchError(DriverError):
     """A drive is not the one its joint's configuration names (0x1000 / 0x1018)."""
 
 
+class PdoMismatchError(DriverError):
+    """A drive's PDO configuration, read back at enable, is not what the loop uses."""
+
+
 def _joint(config: RobotConfig, name: str) -> Any:
     return next(j for j in config.joints if j.name == name)
 
@@ -860,6 +864,10 @@ class RobotController:
                 raise IdentityMismatchError("drive identity differs: " + "; ".join(wrong))
             for ax in self.axes:
                 ax.drive.verify_limits(self.expected_limits(ax))  # safety 3
+            pdos = [f"{ax.name} (node {ax.drive.node_id}): {line}" for ax in self.axes
+                    for line in ax.drive.pdo_differences()]
+            if pdos:  # what the loop reads and writes is what was configured, or nothing moves
+                raise PdoMismatchError("PDO configuration read back differs: " + "; ".join(pdos))
             for ax in self.axes:
                 ax.drive.set_mode(Mode.CYCLIC_SYNC_POSITION)
                 fb = ax.drive.feedback
@@ -875,7 +883,7 @@ class RobotController:
             with self._lock:
                 if self._mode is RobotMode.STARTING:
                     self._set_mode(RobotMode.DISABLED, f"enable failed: {exc}")
-            if isinstance(exc, IdentityMismatchError):
+            if isinstance(exc, IdentityMismatchError | PdoMismatchError):
                 raise WrongStateError(f"enable blocked: {exc}") from None
             if isinstance(exc, LimitMismatchError):
                 raise WrongStateError(
