@@ -260,6 +260,8 @@ class Drive(Protocol):
 
     def quick_stop(self) -> None: ...
 
+    def quick_stop_by_sdo(self) -> None: ...
+
     def state(self) -> State: ...
 
     def transition_to(self, wanted: State, timeout_s: float = 1.0) -> None: ...
@@ -385,6 +387,13 @@ class Cia402DriveBase(abc.ABC):
 
     def quick_stop(self) -> None:
         self.command(int(Controlword.QUICK_STOP))
+
+    def quick_stop_by_sdo(self) -> None:
+        """The quick-stop controlword written by SDO (0x6040): for a drive that takes no PDO
+        (a CAN node out of NMT OPERATIONAL still answers SDO). Blocks for the round trip."""
+        with self._lock:
+            self.controlword = int(Controlword.QUICK_STOP)
+        self._write_object(0x6040, None, int(Controlword.QUICK_STOP))
 
     def _wait(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s

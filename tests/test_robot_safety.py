@@ -257,7 +257,10 @@ def test_4_a_drive_out_of_operational_faults_and_stops_all(homed: Rig) -> None:
     assert any("rx" in f.message and "pre-operational" in f.message
                for f in homed.c.state().faults), homed.c.state().faults
     assert _quick_stops_since(homed, t0) >= {homed.node(n) for n in ("ry", "rz", "d")}
-    for name in JOINTS:  # rx holds its last target: it gets no new one
+    # rx takes no PDO: its quick stop goes by SDO (0x6040), which a pre-operational node takes
+    wait_for(lambda: homed.world.truth("rx").state is not ENABLED, timeout_s=2.0,
+             what="rx quick-stopped by SDO")
+    for name in JOINTS:
         wait_for(lambda n=name: abs(homed.world.truth(n).velocity_counts_per_s) < 1.0,
                  timeout_s=3.0, what=f"{name} at rest")
     with pytest.raises(FaultError, match=r"rx: NMT state pre-operational"):

@@ -457,6 +457,10 @@ class RobotController:
                 if not self._has_fault(ax.name, "nmt"):
                     self._fault(ax.name, None, f"{ax.name} (node {ax.drive.node_id}): {problem}",
                                 tag="nmt")
+                    # it ignores the quick stop the loop sends by PDO: tell it by SDO, off the
+                    # loop's thread (a round trip, or a timeout if it answers nothing either)
+                    threading.Thread(target=self._quick_stop_by_sdo, args=(ax,),
+                                     name=f"sdo-quick-stop-{ax.name}", daemon=True).start()
                 continue
             fb = ax.drive.feedback
             if fb is None:
@@ -491,6 +495,16 @@ class RobotController:
                     f"{ax.name}: drive left operation enabled ({st.value})",
                     tag="drive-state",
                 )
+
+    def _quick_stop_by_sdo(self, ax: Any) -> None:
+        try:
+            ax.drive.quick_stop_by_sdo()
+        except DriverError as exc:
+            self.events.emit("fault", f"{ax.name}: quick stop by SDO failed: {exc}",
+                             source=ax.name)
+            return
+        self.events.emit("state", f"{ax.name}: quick stop sent by SDO (it takes no PDO)",
+                         source=ax.name)
 
     def _has_fault(self, source: str, tag: str) -> bool:
         return any(f.source == source and f.message.startswith(tag) for f in self._fault_tags)
