@@ -466,9 +466,12 @@ class RobotController:
             if fb is None:
                 continue
             # process data that stopped while the heartbeats go on (a PDO disabled by another
-            # tool, a SYNC the drive no longer answers): the loop would steer on old feedback
+            # tool, a SYNC the drive no longer answers): the loop would steer on old feedback.
+            # Older than the last heartbeat by the bound: a link that stops both (a serial
+            # line, whose polls are its heartbeat) is the silence above, not this.
             fb_age = now - fb.mono_time
-            if fb_age > limit and self.listening.silence(fb.mono_time, now) > limit:
+            if (age is not None and fb_age - age > limit
+                    and self.listening.silence(fb.mono_time, now) > limit):
                 if not self._has_fault(ax.name, "stale"):
                     self._fault(ax.name, None,
                                 f"{ax.name} (node {ax.drive.node_id}): no process data for "
