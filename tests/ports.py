@@ -54,8 +54,9 @@ def _candidates() -> list[int]:
     return ports[k:] + ports[:k]
 
 
-_order = itertools.cycle(_candidates())
-_span = len(_candidates())
+_CANDIDATES = _candidates()
+_order = itertools.cycle(_CANDIDATES)
+_span = len(_CANDIDATES)
 
 
 def _bindable(port: int) -> bool:

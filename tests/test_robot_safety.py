@@ -210,14 +210,7 @@ def test_4_drive_silent_three_periods_faults_and_stops_all(homed: Rig) -> None:
             timeout_s=2.0,
             what=f"{name} stopped",
         )
-    homed.recorder.flush()
-    qs = [
-        m
-        for _, m in homed.recorder.since(t_silent)
-        if m.arbitration_id in {0x200 + homed.node(n) for n in JOINTS}
-        and struct.unpack_from("<H", bytes(m.data))[0] == QUICK_STOP_CW
-    ]
-    assert {m.arbitration_id - 0x200 for m in qs} == {homed.node(n) for n in JOINTS}
+    assert _quick_stops_since(homed, t_silent) == {homed.node(n) for n in JOINTS}
 
 
 NMT_PRE_OPERATIONAL, NMT_START, NMT_RESET_NODE = 0x80, 0x01, 0x81

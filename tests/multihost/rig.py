@@ -17,7 +17,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +27,7 @@ from daemon.security import SecurityLayout, init_security
 from protocol.keys import Keys
 from protocol.messages import Event, RobotMode, RobotState
 from protocol.zenoh_config import ZenohSettings, open_session
+from tests.robot_rig import wait_for
 from tests.up_rig import ROOT, write_config
 
 ENV = "TRUSBOT_MULTIHOST"
@@ -45,14 +45,6 @@ def subnet() -> str:
 
 def address(host: str) -> str:
     return f"{subnet()}.{HOSTS.index(host) + 1}"
-
-
-def _wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(0.02)
 
 
 class Hosts:
@@ -97,7 +89,7 @@ class Hosts:
     def wait_mode(self, mode: RobotMode, timeout_s: float = 2.0) -> RobotState:
         """The first published state in ``mode`` within ``timeout_s`` (states come at the
         publisher's rate; one read just after an event may be the one before it)."""
-        _wait(lambda: self.state().mode is mode, timeout_s, f"the robot {mode.value}")
+        wait_for(lambda: self.state().mode is mode, timeout_s, f"the robot {mode.value}")
         return self.state()
 
     def _watch(self) -> None:
@@ -144,10 +136,10 @@ class Hosts:
         the bridge) with the drives disabled."""
         mark = len(self.log_text("robotd"))
         self.start("robotd", "robot", [self.trusbot(), "robotd", "--sim", "-c", str(self.config)])
-        _wait(lambda: "robot service up" in self.log_text("robotd")[mark:] or self._ended(),
+        wait_for(lambda: "robot service up" in self.log_text("robotd")[mark:] or self._ended(),
               90.0, "the robot service's start-up")
         self._watch()
-        _wait(self._robot_up, 30.0, "the robot service's state, across the bridge")
+        wait_for(self._robot_up, 30.0, "the robot service's state, across the bridge")
 
     def _ended(self) -> bool:
         proc = self.procs["robotd"]
@@ -173,7 +165,7 @@ class Hosts:
                 raise AssertionError(f"guided ended ({proc.returncode}):\n{self.log('guided')}")
             return "guidance service up" in self.log_text("guided")[mark:]
 
-        _wait(up, 120.0, "the guidance service's start-up")
+        wait_for(up, 120.0, "the guidance service's start-up")
 
     def seed_probe_calibration(self) -> str:
         """The simulated probe's TRUE calibration stored as the active one in the guidance
@@ -275,7 +267,7 @@ class Hosts:
         return None
 
     def wait_stopped(self, wall_t0: float, timeout_s: float = 5.0) -> Event:
-        _wait(lambda: self.stopped_since(wall_t0) is not None, timeout_s, "the robot's stop")
+        wait_for(lambda: self.stopped_since(wall_t0) is not None, timeout_s, "the robot's stop")
         ev = self.stopped_since(wall_t0)
         assert ev is not None
         return ev
