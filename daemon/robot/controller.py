@@ -499,7 +499,7 @@ class RobotController:
                     tag="drive-state",
                 )
 
-    def _quick_stop_by_sdo(self, ax: Any) -> None:
+    def _quick_stop_by_sdo(self, ax: Axis) -> None:
         try:
             ax.drive.quick_stop_by_sdo()
         except DriverError as exc:
