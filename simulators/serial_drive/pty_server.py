@@ -187,6 +187,11 @@ class SerialDriveSimulator:
         with self._lock:
             self._model.clear_fault_cause()
 
+    def stall(self, stalled: bool = True) -> None:
+        """Block (or free) the motor (the following error builds)."""
+        with self._lock:
+            self._model.stall(stalled)
+
     # ------------------------------------------------------------------ ground truth
 
     def truth(self) -> SerialDriveTruth:
