@@ -252,15 +252,7 @@ def browser_stops(session: Any, http_url: str,
 
 def prepare(robot: RobotClient, i: int) -> None:
     """Robot enabled and moving (a long joint move), ready to be stopped."""
-    st = robot.state()
-    if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
-        robot.clear_fault()
-    if robot.state().mode is RobotMode.DISABLED:
-        robot.enable()
-    if not robot.state().homed:
-        r = robot.home()
-        robot.wait_motion(r.move_id, timeout_s=60.0)
-    q = robot.state().joints
+    q = robot.make_ready(clear=True).joints
     goal = [0.0, 0.0, math.radians(60.0 if q[2].position < 0 else -60.0), 0.0]
     robot.move_joints(goal, speed_scale=0.3, watchdog_s=5.0)
     deadline = time.monotonic() + 5.0

@@ -1261,21 +1261,9 @@ def _prepare_validation(connect: list[str] | None, system: str) -> None:
     faulted robot is refused: a person clears it), an active probe calibration (else the plane
     rig calibrates one) and an active needle-guide calibration made with it (else the stylet
     calibrates one)."""
-    from protocol.messages import RobotMode
-
     try:
         with _client(connect, system) as c:
-            st = c.state()
-            if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
-                error(f"the robot is {st.mode.value}: clear it first (trusbot robot clear-fault)")
-                raise typer.Exit(1)
-            if st.mode is RobotMode.DISABLED:
-                console.print("the robot is disabled: enabling it")
-                c.enable()
-            if not all(j.homed for j in st.joints):
-                console.print("the robot is not homed: homing it")
-                r = c.home()
-                _follow(c, _move_id(r))
+            c.make_ready(say=console.print, follow=lambda move_id: _follow(c, move_id))
     except TrusbotError as exc:
         _fail(exc)
     active = _calibration("list", None, None, connect, system).active

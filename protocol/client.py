@@ -175,6 +175,43 @@ class RobotClient:
         a motion the previous commander started is stopped first (STOPPED, latched)."""
         return self._cmd("take_control", TakeControlRequest(client=self.client_id, reason=reason))
 
+    def make_ready(
+        self,
+        *,
+        clear: bool = False,
+        say: Callable[[str], None] | None = None,
+        follow: Callable[[int], object] | None = None,
+        home_timeout_s: float = 60.0,
+    ) -> RobotState:
+        """Bring the robot to ENABLED and homed, the way every client starts a session's work,
+        each step said through ``say``: a STOPPED or FAULT robot is cleared first only with
+        ``clear`` (a stop is latched so that a person decides to go on: without ``clear`` it
+        raises :class:`WrongStateError` naming the state), a DISABLED one is enabled, one not
+        homed is homed and the homing waited for (``follow(move_id)``, by default
+        :meth:`wait_motion`). Returns the state then."""
+        tell = say or (lambda message: None)
+        st = self.state()
+        if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
+            if not clear:
+                raise error_for(
+                    ErrorCode.WRONG_STATE,
+                    f"the robot is {st.mode.value}: clear it first (trusbot robot clear-fault)",
+                )
+            tell(f"the robot is {st.mode.value}: clearing it")
+            st = self.clear_fault().state
+        if st.mode is RobotMode.DISABLED:
+            tell("the robot is disabled: enabling it")
+            st = self.enable().state
+        if not all(j.homed for j in st.joints):
+            tell("the robot is not homed: homing it")
+            move_id = self.home().move_id
+            if follow is not None:
+                follow(move_id)
+            else:
+                self.wait_motion(move_id, timeout_s=home_timeout_s)
+            st = self.state()
+        return st
+
     def wait_motion(
         self,
         move_id: int,

@@ -58,6 +58,25 @@ def test_client_drives_the_robot(ready: ServiceRig) -> None:
     assert c.clear_fault().state.mode is RobotMode.DISABLED
 
 
+def test_make_ready_says_each_step_and_clears_a_stop_only_when_told(svc: ServiceRig) -> None:
+    """The one "enable and home" every client starts with: from DISABLED and not homed it says
+    and does both; a STOPPED robot is refused unless the caller clears it, as a person must."""
+    c, said = svc.client, []
+    st = c.make_ready(say=said.append)
+    assert said == ["the robot is disabled: enabling it", "the robot is not homed: homing it"]
+    assert st.mode is RobotMode.ENABLED and all(j.homed for j in st.joints)
+    assert all(j.homed for j in svc.service.controller.state().joints)  # type: ignore[union-attr]
+    said.clear()
+    assert c.make_ready(say=said.append).mode is RobotMode.ENABLED and said == []
+    c.stop()
+    with pytest.raises(WrongStateError, match="the robot is stopped: clear it first"):
+        c.make_ready()
+    assert c.state().mode is RobotMode.STOPPED  # nothing was done
+    st = c.make_ready(clear=True, say=said.append)
+    assert said == ["the robot is stopped: clearing it", "the robot is disabled: enabling it"]
+    assert st.mode is RobotMode.ENABLED
+
+
 def test_typed_errors_carry_the_code(ready: ServiceRig) -> None:
     with pytest.raises(OutOfLimitsError) as ei:
         ready.client.move_joints([0.0, math.radians(45), 0.0, 0.0])

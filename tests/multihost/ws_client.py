@@ -19,7 +19,7 @@ from pathlib import Path
 
 from protocol.client import GuidanceClient, RobotClient
 from protocol.errors import TrusbotError
-from protocol.messages import JobReply, JobRequest, JobsReply, JobState, RobotMode, ScanRequest
+from protocol.messages import JobReply, JobRequest, JobsReply, JobState, ScanRequest
 from protocol.zenoh_config import ZenohSettings, open_session
 
 #: A long, slow move: seconds of motion at 0.2 of the joints' speeds.
@@ -41,13 +41,7 @@ def _ready(c: RobotClient) -> None:
 
 def _prepare(c: RobotClient) -> None:
     c.take_control("multihost test: this workstation moves the robot")
-    st = c.state()
-    if st.mode in (RobotMode.STOPPED, RobotMode.FAULT):
-        c.clear_fault()
-    if c.state().mode is RobotMode.DISABLED:
-        c.enable()
-    if not c.state().homed:
-        c.wait_motion(c.home().move_id, timeout_s=60.0)
+    c.make_ready(clear=True)
 
 
 def scan(c: RobotClient) -> None:
