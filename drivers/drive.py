@@ -213,9 +213,9 @@ class Cia402Drive(Cia402DriveBase):
             ) from exc
 
     # ----------------------------------------------------------------- configuration
-    def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None:
-        """Write limits, fault reactions, heartbeat and PDO mapping in PRE-OPERATIONAL,
-        then start the node. The drive stays disabled."""
+    def write_configuration(self, setup: DriveSetup) -> None:
+        """Write limits, fault reactions, heartbeat and PDO mapping in PRE-OPERATIONAL, read
+        the PDOs back, then start the node. The drive stays disabled."""
         try:
             self.node.nmt.state = "PRE-OPERATIONAL"
             self._write_setup(setup)
@@ -233,6 +233,9 @@ class Cia402Drive(Cia402DriveBase):
             raise DriverInitError(
                 f"{self.name}: configuration failed: {exc}", self.node_id
             ) from exc
+
+    def wait_configured(self, timeout_s: float = 2.0) -> None:
+        """Wait for a heartbeat that says OPERATIONAL (the node started with its mapping)."""
         self._wait(
             lambda: self.heartbeat_age() is not None and self._nmt_state == 0x05,
             timeout_s,

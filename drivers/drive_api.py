@@ -244,6 +244,10 @@ class Drive(Protocol):
 
     def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None: ...
 
+    def write_configuration(self, setup: DriveSetup) -> None: ...
+
+    def wait_configured(self, timeout_s: float = 2.0) -> None: ...
+
     def read_limits(self) -> DriveLimits: ...
 
     def read_identity(self) -> dict[str, int]: ...
@@ -324,9 +328,21 @@ class Cia402DriveBase(abc.ABC):
     def _write_object(self, index: int, sub: int | None, value: int) -> None:
         """Write one object, confirmed by the drive; raises as :meth:`_read_object`."""
 
-    @abc.abstractmethod
     def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None:
-        """Write limits, reactions, profile and homing parameters; the drive stays disabled."""
+        """Write limits, reactions, profile and homing parameters, then wait until the drive
+        confirms it runs with them; the drive stays disabled. (A robot configures all its
+        drives first and then waits for all of them: :meth:`write_configuration`,
+        :meth:`wait_configured`.)"""
+        self.write_configuration(setup)
+        self.wait_configured(timeout_s)
+
+    @abc.abstractmethod
+    def write_configuration(self, setup: DriveSetup) -> None:
+        """Write the configuration and start the drive's communication; no waiting."""
+
+    @abc.abstractmethod
+    def wait_configured(self, timeout_s: float = 2.0) -> None:
+        """Wait for the drive's confirmation that it runs configured (DriverTimeoutError)."""
 
     @abc.abstractmethod
     def detach(self) -> None:

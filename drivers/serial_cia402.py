@@ -190,15 +190,18 @@ class SerialCia402Drive(Cia402DriveBase):
             last = self._last_ok
         return None if last is None else (now or time.monotonic()) - last
 
-    def configure(self, setup: DriveSetup, timeout_s: float = 2.0) -> None:
+    def write_configuration(self, setup: DriveSetup) -> None:
         """Write limits, fault reactions, profile and homing parameters (the same objects as on
-        CAN, without PDO mapping and NMT), then wait for a complete poll. Stays disabled."""
+        CAN, without PDO mapping and NMT). Stays disabled."""
         try:
             self._write_setup(setup)
         except DriverError as exc:
             raise DriverInitError(
                 f"{self.name}: configuration failed: {exc}", self.node_id, exc.code
             ) from exc
+
+    def wait_configured(self, timeout_s: float = 2.0) -> None:
+        """Wait for a complete poll after the configuration."""
         self._wait(lambda: self.heartbeat_age() is not None, timeout_s, "a poll after configure")
 
     def _mode_to_write(self, mode: int) -> int:

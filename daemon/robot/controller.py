@@ -322,12 +322,15 @@ class RobotController:
                 statusword=snap.statusword,
             )
             if self.config.drive.configure_on_start:
-                ax.drive.configure(self._setup_for(ax), timeout_s=2.0)  # reads the PDOs back
+                ax.drive.write_configuration(self._setup_for(ax))  # reads the PDOs back
             else:  # set by the site's own tool: the process data must still be what is read
                 wrong = ax.drive.pdo_differences()
                 if wrong:
                     raise DriverError(f"{ax.name}: PDO configuration differs: "
                                       + "; ".join(wrong))
+        if self.config.drive.configure_on_start:
+            for ax in self.axes:  # all started first: their confirmations come in together
+                ax.drive.wait_configured(timeout_s=2.0)
         deadline = time.monotonic() + 2.0
         while any(ax.drive.feedback is None for ax in self.axes):
             if time.monotonic() > deadline:
