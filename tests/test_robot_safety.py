@@ -9,7 +9,6 @@ interface): python-can's ``virtual`` bus with the simulated drives in this proce
 
 from __future__ import annotations
 
-import contextlib
 import math
 import struct
 import threading
@@ -131,6 +130,7 @@ def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None
 
 
 # 2 ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
     t0 = time.monotonic()
     assert homed.move_and_wait((20, -15, 60, 60))["result"] == "done"
@@ -489,6 +489,7 @@ def _silent_commander(homed: Rig, beats: _Beats) -> None:
         assert all(homed.world.truth(n).state is not ENABLED for n in JOINTS)
 
 
+@pytest.mark.slow
 def test_15_beats_that_ended_before_the_motion_do_not_stop_it(homed: Rig) -> None:
     """A stale beat of the name (an earlier session that had presence) does not stop the
     motion of a later session without presence: that one is left to its token."""
@@ -719,12 +720,25 @@ def test_14_an_impossible_statusword_is_not_hidden_by_the_next_good_one(homed: R
     wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
 
 
-def test_14_impossible_statusword_faults_and_recovery_stays_typed(homed: Rig) -> None:
-    # statusword 0x1F57 matches no CiA 402 state: a drive (or the bus) talking nonsense
+def test_14_impossible_statusword_faults_once_and_clears_when_the_drive_speaks_again(
+    homed: Rig,
+) -> None:
+    """Statusword 0x1F57 matches no CiA 402 state: a drive (or the bus) talking nonsense. One
+    fault names it; the loop goes on sending SYNC (so the drives go on sending process data:
+    before, every cycle raised on the latched statusword before its SYNC, the drives fell
+    silent, and clear_fault failed on the garbage for ever); a clear then reads the drive's
+    real state afresh and the robot enables again."""
+    t0 = time.monotonic()
     homed.recorder.send(0x180 + homed.node("ry"), struct.pack("<Hib", 0x1F57, 0, 8))
     wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
-    time.sleep(0.2)  # the real drive's next TPDOs overwrite the garbage
-    with contextlib.suppress(FaultError):  # refused with the protocol's code is fine
-        homed.c.clear_fault("test")
-    assert homed.c.mode in (RobotMode.DISABLED, RobotMode.FAULT)
-    assert homed.c.mode is not RobotMode.STARTING
+    time.sleep(0.5)  # 50 cycles of the loop with the statusword latched
+    faults = homed.c.state().faults
+    assert len(faults) == 1 and "0x1F57 matches no CiA 402 state" in faults[0].message, faults
+    homed.recorder.flush()
+    syncs = [t for t, m in homed.recorder.since(t0) if m.arbitration_id == 0x080]
+    period = 1.0 / homed.config.loop.rate_hz
+    assert len(syncs) >= 0.5 * (time.monotonic() - t0) / period  # SYNC went on
+    homed.c.clear_fault("test")
+    assert homed.c.mode is RobotMode.DISABLED
+    homed.c.enable("test")
+    wait_for(lambda: homed.c.mode is RobotMode.ENABLED, what="ENABLED again")

@@ -53,6 +53,7 @@ from drivers.drive import DriveLimits, DriveSetup
 from drivers.drive_api import (
     Drive,
     DriveContext,
+    Feedback,
     JointDrive,
     LimitDifference,
     identity_differences,
@@ -235,6 +236,14 @@ def check_drives(config: RobotConfig, axes: list[Axis]) -> list[DriveCheck]:
     return out
 
 
+
+def _state_of(fb: Feedback) -> State | None:
+    """The drive's CiA 402 state, None for a statusword that matches none."""
+    try:
+        return fb.state
+    except ValueError:
+        return None
+
 class RobotController:
     """Owns the CAN network, the drives, the loop and the robot's safety state."""
 
@@ -397,13 +406,26 @@ class RobotController:
             last_t = now
             try:
                 self._cycle(now)
+            except Exception as exc:
+                log.exception("control cycle failed")
+                with self._lock:
+                    latched = self._has_fault("control loop", "loop")
+                if not latched:  # once, not every cycle while it keeps failing
+                    self._fault("control loop", None, f"control cycle failed: {exc}", tag="loop")
+            # SYNC and the master heartbeat go on after a failed cycle (the fault above has
+            # quick-stopped every drive): without SYNC no drive sends process data, and the
+            # master would never again see the state it must clear from
+            try:
                 self.network.send_message(SYNC_COB_ID, b"")
                 if now >= next_hb:
                     self.network.send_message(hb_cob, master_hb)
                     next_hb = now + self._hb_period
             except Exception as exc:
-                log.exception("control cycle failed")
-                self._fault("control loop", None, f"control cycle failed: {exc}")
+                log.exception("SYNC or master heartbeat not sent")
+                with self._lock:
+                    latched = self._has_fault("control loop", "bus")
+                if not latched:
+                    self._fault("control loop", None, f"SYNC not sent: {exc}", tag="bus")
             next_t += self._period
             delay = next_t - time.monotonic()
             if delay < 0:
@@ -430,7 +452,7 @@ class RobotController:
                     ax.drive.send_rpdo()
                 elif self._mode in (RobotMode.STOPPED, RobotMode.FAULT):
                     fb = ax.drive.feedback
-                    if fb is not None and fb.state is State.OPERATION_ENABLED:
+                    if fb is not None and _state_of(fb) in (State.OPERATION_ENABLED, None):
                         ax.drive.quick_stop()  # a drive that missed the stop gets it again
             self._seq += 1
             cb = self.on_state
@@ -481,7 +503,13 @@ class RobotController:
                                 f"{fb_age * 1e3:.0f} ms (> {HEARTBEAT_LOSS_PERIODS} heartbeat "
                                 "periods) while its heartbeats go on", tag="stale")
                 continue
-            st = fb.state
+            st = _state_of(fb)
+            if st is None:  # an impossible statusword, latched by the driver (safety 14)
+                if not self._has_fault(ax.name, "statusword"):
+                    self._fault(ax.name, None, f"{ax.name} (node {ax.drive.node_id}): "
+                                f"statusword 0x{fb.statusword:04X} matches no CiA 402 state",
+                                tag="statusword")
+                continue
             if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                 if not self._has_fault(ax.name, "drive-fault"):
                     self._fault(
