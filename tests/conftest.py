@@ -58,7 +58,21 @@ def pytest_runtest_makereport(
             _FAILED_CAPTURES.append(str(path))
 
 
+_DESELECTED_SLOW: list[str] = []
+
+
+def pytest_deselected(items: list[pytest.Item]) -> None:
+    _DESELECTED_SLOW.extend(i.nodeid for i in items if i.get_closest_marker("slow") is not None)
+
+
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """Say where the deselected end-to-end tier is (``pytest tests/test_demo.py`` alone would
+    otherwise report only "deselected"), and list the hil captures of failed tests."""
+    if _DESELECTED_SLOW:
+        terminalreporter.write_line(
+            f"{len(_DESELECTED_SLOW)} end-to-end tests (marked slow) were not run: "
+            "`uv run pytest -m slow` runs them (.ci/run does)"
+        )
     if _FAILED_CAPTURES:
         terminalreporter.section("hil captures of failed tests")
         for p in _FAILED_CAPTURES:
@@ -173,15 +187,25 @@ def recorder(channel: str) -> Iterator[BusRecorder]:
     rec.close()
 
 
+_GC_MODULE: list[str] = [""]
+
+
 @pytest.fixture(autouse=True)
-def quiet_garbage_collector() -> Iterator[None]:
+def quiet_garbage_collector(request: pytest.FixtureRequest) -> None:
     """Collect, then freeze, what earlier tests left: a full collection over a heap grown by
     hundreds of tests pauses every thread long enough (>100 ms seen) to look like a lost
-    drive heartbeat or a late SYNC to the real-time parts under test."""
+    drive heartbeat or a late SYNC to the real-time parts under test.
+
+    What is frozen stays frozen, so each test collects only what the previous one left
+    (microseconds; unfreezing after each test made every collection a full one, 60-100 ms
+    per test, a tenth of the suite); the first test of each module unfreezes and collects
+    everything once (a finished module's shared rigs)."""
+    module = getattr(request.node.module, "__name__", "")
+    if module != _GC_MODULE[0]:
+        _GC_MODULE[0] = module
+        gc.unfreeze()
     gc.collect()
     gc.freeze()
-    yield
-    gc.unfreeze()
 
 
 @pytest.fixture(autouse=True)

@@ -10,11 +10,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from daemon.robot.service import RobotService
 from daemon.security.init import init_security
 from simulators.robot_world import SimRobotWorld
 from tests.ports import free_port
 from tests.robot_rig import make_config
+
+pytestmark = pytest.mark.slow  # the secured robot service under ~500 attacks: `pytest -m slow`
 
 ATTACKER = Path(__file__).with_name("attacker.py")
 

@@ -12,6 +12,7 @@ few tenths of mm, O = (361.37, 44.62) px, PAL scales).
 
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
@@ -59,8 +60,13 @@ KIN = TrusKinematics()
 LIMITS = JointLimits.from_deg_mm((-25, 25), (-25, 25), (-30, 30), (0, 30))
 
 
+@functools.cache
 def plan(seed: int = 1) -> PosePlan:
-    return plan_poses(KIN, LIMITS, T_CAD, O_NOMINAL, SCALES, N_R, D_R, seed=seed)
+    """The planner's poses for this rig (2-3 s each: planned once per seed, read-only)."""
+    pl = plan_poses(KIN, LIMITS, T_CAD, O_NOMINAL, SCALES, N_R, D_R, seed=seed)
+    for a in (pl.q, pl.T_R_P, pl.incidence_rad):
+        a.setflags(write=False)
+    return pl
 
 
 def exact_obs(T_R_P: FloatArray, depth: float, T_P_I: FloatArray = TRUTH.T_P_I
@@ -346,6 +352,7 @@ def test_outliers_are_downweighted_by_the_robust_loss() -> None:
     assert pose_difference(lin.T_P_I, TRUTH.T_P_I)[1] > 2.0 * da
 
 
+@pytest.mark.slow  # 200 refinements (8-11 s)
 def test_covariance_matches_monte_carlo_spread() -> None:
     """Over 40 seeds of detection-like noise, the empirical spread of every parameter is within
     a factor 2 of the predicted σ (σ²(JᵀJ)⁻¹ with σ² from the residuals). With 40 samples the
@@ -397,6 +404,7 @@ def test_planner_respects_limits_and_incidence_and_excites_everything() -> None:
     assert np.ptp(angles) > 10.0
 
 
+@pytest.mark.slow
 def test_planner_refuses_a_translation_only_robot() -> None:
     """With every rotation locked only d moves (parallel to the plane): refused, named."""
     lim = JointLimits.from_deg_mm((5, 5), (3, 3), (4, 4), (0, 30))

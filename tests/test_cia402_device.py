@@ -219,11 +219,13 @@ def test_quick_stop_decelerates_with_0x6085_then_disables(link: Link) -> None:
     before = link.truth()
     link.write(0x6040, CW_QUICK_STOP)
     expect(link, S.SWITCH_ON_DISABLED)  # 0x605A = 2: quick stop ramp, then disable
+    # disabled once the ramp ended and the motor settled (< 5 counts/s); unpowered it then
+    # coasts to rest at 0x6084 within microseconds
+    assert wait_until(lambda: abs(link.truth().velocity_counts_per_s) < 1e-6, 0.5)
     after = link.truth()
     v, a = before.velocity_counts_per_s, float(link.read(0x6085))
     travelled = after.position_counts - before.position_counts
     assert v**2 / (2 * a) * 0.95 <= travelled <= v**2 / (2 * a) + v * (0.02 + 0.004)
-    assert abs(after.velocity_counts_per_s) < 1.0
 
 
 def test_homing_on_the_current_position_sets_the_home_offset(link: Link) -> None:

@@ -18,6 +18,7 @@ def _run(svc: ServiceRig, *args: str) -> tuple[int, str]:
     return res.exit_code, res.output
 
 
+@pytest.mark.slow
 def test_status_enable_home_move_stop_clear(svc: ServiceRig) -> None:
     code, out = _run(svc, "robot", "status")
     assert code == 0 and "disabled" in out and "ry" in out and "not homed" in out
@@ -51,6 +52,7 @@ def test_refusals_are_readable_errors(svc: ServiceRig) -> None:
     assert code == 1 and "interlock" in out
 
 
+@pytest.mark.slow
 def test_move_named_joints_keeps_the_others(svc: ServiceRig) -> None:
     assert _run(svc, "robot", "enable")[0] == 0
     assert _run(svc, "robot", "home")[0] == 0

@@ -11,6 +11,7 @@ from simulators.ultrasound import ProbeModel, UltrasoundSimulator, image_pose_fo
 PROBE = ProbeModel()
 
 
+@pytest.mark.slow
 def test_rod_centroid_many_poses() -> None:
     """Rod at 0-40° from the plane normal (elliptical cross-sections), depths 40-100 mm,
     gains -6..+12 dB.

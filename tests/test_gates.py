@@ -98,6 +98,7 @@ def test_needle_wrong_scene_or_corrupted_is_refused(case: str, reasons: tuple[st
     assert o.refused and any(x in r for r in o.reasons for x in reasons), o.reasons
 
 
+@pytest.mark.slow
 def test_probe_good_passes_and_a_slipped_rig_is_refused() -> None:
     good = probe_case("good", 1)
     assert not good.refused, good.reasons

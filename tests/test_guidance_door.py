@@ -20,6 +20,8 @@ from protocol.keys import Keys
 from protocol.messages import ErrorReply, JobRequest, JobsReply, RobotMode, RobotState
 from tests.stack_rig import StackRig
 
+pytestmark = pytest.mark.slow  # end to end on the whole simulated stack: `pytest -m slow`
+
 K = Keys("sim")
 ME = "ws1"
 

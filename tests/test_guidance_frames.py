@@ -23,6 +23,8 @@ from protocol.messages import EmptyRequest, FrameInfo, FrameReply
 from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
 
+pytestmark = pytest.mark.slow  # end to end on the whole simulated stack: `pytest -m slow`
+
 KEYS = Keys("sim")
 
 

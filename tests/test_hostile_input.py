@@ -11,6 +11,7 @@ they are commands, not hostile input.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -134,29 +135,6 @@ def _check_reply(rig: ServiceRig, name: str, payload: bytes) -> None:
         decode(reply.ok.payload.to_bytes(), CommandReply)
 
 
-@pytest.mark.parametrize("name", ROBOT_COMMANDS)
-def test_hostile_payloads_get_errors_and_move_nothing(ready: ServiceRig, name: str) -> None:
-    t0 = time.monotonic()
-    tried = 0
-
-    @HYPO
-    @given(payload=hostile_payloads)
-    def run(payload: bytes) -> None:
-        nonlocal tried
-        assume(name == "state" or not _valid(name, payload))
-        tried += 1
-        _check_reply(ready, name, payload)
-        ctrl = ready.service.controller
-        assert ctrl is not None
-        assert ctrl.mode is RobotMode.ENABLED, [f.message for f in ctrl.state().faults]
-
-    run()
-    assert tried >= 10
-    time.sleep(0.15)
-    _assert_held(ready, t0)
-    assert ready.client.state().mode is RobotMode.ENABLED  # still answering
-
-
 HUGE: list[bytes] = [
     b"a" * (1 << 20),
     b"[" * 100_000 + b"]" * 100_000,  # deep nesting
@@ -167,28 +145,63 @@ HUGE: list[bytes] = [
 ]
 
 
-@pytest.mark.parametrize("name", ["move_joints", "move_pose", "home", "stop", "state"])
-def test_huge_payloads_refused(ready: ServiceRig, name: str) -> None:
-    t0 = time.monotonic()
-    for payload in HUGE:
-        replies = list(ready.session.get(KEYS.robot_cmd(name, ME), payload=payload, timeout=10.0))
-        assert len(replies) == 1 and replies[0].err is not None, (name, len(payload))
-    _assert_held(ready, t0)
-    assert ready.client.state().mode is RobotMode.ENABLED
+@pytest.fixture(scope="class")
+def ready(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServiceRig]:
+    """One robot service for the door tests of :class:`TestRobotServiceDoor`, enabled and
+    homed by ws1 (its start-up and homing were 3 s of each of 24 tests; class-scoped, so it
+    stops before the module's other tests run). Each test checks that nothing moved since it
+    began and that the robot is still ENABLED, so a payload that moved it fails its own test.
 
-
-@pytest.fixture
-def svc(channel: str, tmp_path: Path) -> Iterator[ServiceRig]:
-    """The robot service rig with 500 ms heartbeats (loss after 1.5 s): hypothesis draws
-    payloads in this process, holding the GIL for up to 0.4 s at a time on a busy 2-core
-    machine (CI failed on a 421 ms gap at 100 ms periods). These tests are about the door;
-    heartbeat loss is tests/test_robot_safety.py's, at 100 ms."""
-    rig = ServiceRig(channel, tmp_path, drive__heartbeat_ms=500, drive__master_timeout_ms=2000)
+    500 ms heartbeats (loss after 1.5 s): hypothesis draws payloads in this process, holding
+    the GIL for up to 0.4 s at a time on a busy 2-core machine (CI failed on a 421 ms gap at
+    100 ms periods). These tests are about the door; heartbeat loss is
+    tests/test_robot_safety.py's, at 100 ms."""
+    rig = ServiceRig(f"hostile{os.getpid()}", tmp_path_factory.mktemp("hostile"),
+                     drive__heartbeat_ms=500, drive__master_timeout_ms=2000)
     try:
         rig.wait_started()
+        rig.enable_home()
         yield rig
     finally:
         rig.close()
+
+
+class TestRobotServiceDoor:
+    """Every robot command key, on one service shared by these tests."""
+
+    @pytest.mark.parametrize("name", ROBOT_COMMANDS)
+    def test_hostile_payloads_get_errors_and_move_nothing(
+        self, ready: ServiceRig, name: str
+    ) -> None:
+        t0 = time.monotonic()
+        tried = 0
+
+        @HYPO
+        @given(payload=hostile_payloads)
+        def run(payload: bytes) -> None:
+            nonlocal tried
+            assume(name == "state" or not _valid(name, payload))
+            tried += 1
+            _check_reply(ready, name, payload)
+            ctrl = ready.service.controller
+            assert ctrl is not None
+            assert ctrl.mode is RobotMode.ENABLED, [f.message for f in ctrl.state().faults]
+
+        run()
+        assert tried >= 10
+        time.sleep(0.15)
+        _assert_held(ready, t0)
+        assert ready.client.state().mode is RobotMode.ENABLED  # still answering
+
+    @pytest.mark.parametrize("name", ["move_joints", "move_pose", "home", "stop", "state"])
+    def test_huge_payloads_refused(self, ready: ServiceRig, name: str) -> None:
+        t0 = time.monotonic()
+        for payload in HUGE:
+            key = KEYS.robot_cmd(name, ME)
+            replies = list(ready.session.get(key, payload=payload, timeout=10.0))
+            assert len(replies) == 1 and replies[0].err is not None, (name, len(payload))
+        _assert_held(ready, t0)
+        assert ready.client.state().mode is RobotMode.ENABLED
 
 
 @pytest.fixture
@@ -205,6 +218,7 @@ def _guidance_commands(rig: StackRig) -> dict[str, type[Any]]:
     return {c.key.rsplit("/", 1)[-1]: c.request_model for c in rig.guidance._commands()}
 
 
+@pytest.mark.slow  # the whole stack
 def test_hostile_payloads_to_every_guidance_command(stack: StackRig) -> None:
     """Each guidance command gets hostile payloads: every one gets exactly one error reply (or,
     for the read-only ``frame``/``jobs``/``calibration``, possibly a normal one), no job starts,
@@ -372,9 +386,10 @@ def test_random_can_frames_on_foreign_ids_change_nothing(homed: Rig) -> None:
 def _recover(rig: Rig) -> bool:
     """clear_fault and enable again; False if the robot cannot be cleared within 3 s.
 
-    Seen under load after a garbage TPDO: clear_fault fails with "drive stayed in
-    operation_enabled after controlword 0x0000" or a ValueError from the garbage statusword
-    still held. The robot then stays in FAULT (still never moves); reported to the lead.
+    After a garbage TPDO the clear used to fail for ever: the latched impossible statusword
+    made every control cycle raise before its SYNC, so the drives sent no process data that
+    could replace it (fixed: the loop faults once and goes on sending SYNC). A clear may still
+    be refused while a drive's quick stop ramps down; it must work within the 3 s.
     """
     deadline = time.monotonic() + 3.0
     while True:
@@ -433,5 +448,5 @@ def test_malformed_frames_on_drive_ids_fault_never_move(homed: Rig, kind: str) -
 
     run()
     _held(homed, t0)
-    if not unrecovered:
-        assert homed.c.mode is RobotMode.ENABLED
+    assert not unrecovered, f"{len(unrecovered)} faults after malformed {kind} not clearable"
+    assert homed.c.mode is RobotMode.ENABLED

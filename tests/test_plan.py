@@ -26,6 +26,8 @@ from protocol.errors import OutOfLimitsError
 from protocol.messages import RobotMode
 from tests.stack_rig import StackRig
 
+pytestmark = pytest.mark.slow  # end to end on the whole simulated stack: `pytest -m slow`
+
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "scan-and-target.toml"
 ARM_EXAMPLE = EXAMPLE.with_name("arm-handeye.toml")
 

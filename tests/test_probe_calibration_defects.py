@@ -131,7 +131,8 @@ def test_a_column_of_rounding_noise_is_named() -> None:
     assert set(ob.unexcited) == set(names) and set(ob.weakest) == set(names)
 
 
-@pytest.mark.parametrize("seed", [0, 3, 5])
+@pytest.mark.parametrize(  # a plan takes 2-3 s: one seed in the quick tier, two more in slow
+    "seed", [0, pytest.param(3, marks=pytest.mark.slow), pytest.param(5, marks=pytest.mark.slow)])
 def test_the_planned_pose_sets_stay_observable_with_margin(seed: int) -> None:
     """The planner's pose sets and the calibration on them: observable, every parameter
     excited at over 100x the threshold (the least measured: 0.11 of its bound)."""
@@ -205,6 +206,7 @@ def _obs_json(obs: list[LineObservation], offset_mm: tuple[float, float, float]
     return ProbeObservations.model_validate(observations_document(obs, SCALES, cad, None))
 
 
+@pytest.mark.slow
 def test_obs_json_cad_offset_is_used_by_the_offline_solve() -> None:
     """OBS.json's cad.offset_mm is the refinement's start (recorded in CAL.json), and with it
     the offline solve of the echo-corrupted frames reaches the truth."""

@@ -194,6 +194,7 @@ def test_events_published_for_commands(svc: ServiceRig) -> None:
     assert any(e["kind"] == "command" and "enable" in str(e["message"]) for e in events)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGSTOP"])
 def test_deadman_stops_the_motion_when_the_workstation_dies(ready: ServiceRig, how: str) -> None:
     """The commanding workstation process dies or freezes during a move: the robot

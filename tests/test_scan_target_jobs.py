@@ -45,6 +45,8 @@ from protocol.results import NeedleCalibrationResult, ScanResult, TargetResult
 from tests.robot_rig import wait_for
 from tests.stack_rig import StackRig
 
+pytestmark = pytest.mark.slow  # end to end on the whole simulated stack: `pytest -m slow`
+
 K = Keys("sim")
 ME = "ws1"  # the rig's robot client: the commander
 

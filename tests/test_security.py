@@ -469,6 +469,7 @@ def _state_subscriber(session: zenoh.Session, states: list[RobotState]) -> Any:
     )
 
 
+@pytest.mark.slow
 def test_real_service_operator_moves_observer_reads(secure: SecureRig) -> None:
     ws1 = secure.session("ws1")
     op = RobotClient(ws1, client_id="ws1", timeout_s=5.0)
@@ -732,17 +733,19 @@ def test_up_refuses_one_identity_for_two_services(
         run_services(default_sim_config(), sim=True)
 
 
+@pytest.mark.slow  # waits for a 5 s publishing period
 def test_a_late_observer_gets_the_cached_state_under_the_acl(
     ident: SecurityLayout, channel: str, tmp_path: Path
 ) -> None:
     """robot/state's late-joiner cache through the generated ACL: with the state published
-    every 10 s, an observer that joins gets the last state from the cache at once (within
-    3 s: the connect and the history query), not from the next live sample."""
-    rig = SecureRig(ident, channel, tmp_path, loop__state_publish_hz=0.1)
+    every 5 s, an observer that joins 5.5 s after the start gets the last state from the
+    cache at once (within 3 s: the connect and the history query), not from the next live
+    sample (10 s after the start)."""
+    rig = SecureRig(ident, channel, tmp_path, loop__state_publish_hz=0.2)
     try:
         op = RobotClient(rig.session("ws1"), client_id="ws1", timeout_s=5.0)
         wait_for(lambda: op.state().mode is RobotMode.DISABLED, what="start-up over TLS + ACL")
-        time.sleep(10.5)  # one live sample is in the cache now
+        time.sleep(5.5)  # one live sample is in the cache now
         states: list[RobotState] = []
         viewer = rig.session("viewer")
         sub = _state_subscriber(viewer, states)

@@ -46,6 +46,7 @@ def assert_steps_ok(seq: list[Setpoint], dt: float, v: FloatArray, a: FloatArray
         assert max_step_ok(qp, qn, vp, vn, dt, v, a, TOL), (k, qp, qn, vp, vn)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rate_hz", [100.0, 250.0])
 @SETTINGS
 @given(q_values, q_values, v_limits, a_limits)

@@ -33,6 +33,8 @@ from protocol.keys import Keys
 from protocol.messages import RobotMode
 from tests.stack_rig import StackRig
 
+pytestmark = pytest.mark.slow  # end to end on the whole simulated stack: `pytest -m slow`
+
 K = Keys("sim")
 
 
