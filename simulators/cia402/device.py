@@ -29,8 +29,8 @@ What the device holds:
   with :func:`motion.follow_step` (velocity limit 0x607F; acceleration limit 0x6083 in CSP, twice
   the largest profile/stop ramp otherwise); unpowered, it coasts to rest with 0x6084; position
   actual 0x6064 = round(true + encoder offset + noise); homing moves the offset, ``drift()``
-  makes it drift; following error 0x60F4 = 0x6062 − 0x6064. A tick is integrated in steps of
-  at most 2 ms, so a late or irregular tick changes nothing but the sampling.
+  makes it drift; following error 0x60F4 = 0x6062 − 0x6064. A tick more than 10 ms late is
+  integrated in 2 ms steps, so a late or irregular tick does not overshoot.
 """
 
 from __future__ import annotations
@@ -95,7 +95,10 @@ _U32_OFF: Final = 0xFFFFFFFF  # 0x6065 / 0x6067 value that switches the window o
 _KP_PER_S: Final = 250.0  # servo stiffness near the reference (time constant 4 ms)
 _MAX_DT_S: Final = 0.2  # a late tick integrates at most this much time (the motor keeps moving
 # while the simulating process is descheduled)
-_STEP_S: Final = 0.002  # longest integration step: kp·dt stays at 0.5 however late a tick comes
+_LATE_TICK_S: Final = 0.01  # a tick later than this is integrated in _STEP_S steps (a late
+# tick cannot overshoot); ticks up to it are one step each with kp·dt <= 0.5 (splitting the
+# runner's 2 ms ticks made every scan's frames differ from run to run)
+_STEP_S: Final = 0.002
 _SETTLE_S: Final = 0.1  # a stop ramp waits at most this long for the motor to settle
 #: Process values the device computes; they cannot be written or set.
 LIVE_OBJECTS: Final = frozenset({0x6041, 0x6062, 0x6064, 0x606C, 0x60F4})
@@ -423,7 +426,7 @@ class Cia402Device:
         if dt > 0:
             # one noise sample per tick (a seeded run does not depend on how ticks are split)
             noise = self._rng.gauss(0.0, self._noise) if self._noise > 0 else 0.0
-            steps = math.ceil(dt / _STEP_S - 1e-9)
+            steps = 1 if dt <= _LATE_TICK_S else math.ceil(dt / _STEP_S)
             for i in range(1, steps + 1):
                 self._physics(t0 + dt * i / steps, dt / steps, noise)
 
