@@ -68,7 +68,7 @@ def pytest_deselected(items: list[pytest.Item]) -> None:
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     """Say where the deselected end-to-end tier is (``pytest tests/test_demo.py`` alone would
     otherwise report only "deselected"), and list the hil captures of failed tests."""
-    if _DESELECTED_SLOW:
+    if _DESELECTED_SLOW and "not slow" in str(terminalreporter.config.option.markexpr or ""):
         terminalreporter.write_line(
             f"{len(_DESELECTED_SLOW)} end-to-end tests (marked slow) were not run: "
             "`uv run pytest -m slow` runs them (.ci/run does)"
