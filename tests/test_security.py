@@ -320,6 +320,84 @@ def test_mixed_credentials_match_no_subject(
     assert rprobe.seen == []
 
 
+IDENTITIES = ("robot", "guidance", "ws1", "ws2", "viewer")
+CROSSED = [(cert, pw) for cert in IDENTITIES for pw in IDENTITIES if cert != pw]
+
+
+@pytest.mark.slow  # 20 crossed identities, about a second each
+def test_no_certificate_has_rights_with_another_identitys_password(
+    ident: SecurityLayout,
+) -> None:
+    """Issue 23, item 1: a session is an identity only when its certificate AND its password
+    are that identity's. Every certificate with every other identity's (valid) user and
+    password connects (TLS and the password each pass on their own) and then has no right
+    at either service: no command of either name reaches a queryable, and nothing it
+    publishes or declares (a forged robot/state, beats, a liveliness token) reaches them.
+    (The defect this guards: guidance took the robot's certificate with the observer's
+    password as the robot, and paired its forged joints with frames.)"""
+    ck = CommandKeys("sim")
+    from daemon.security.acl import GUIDANCE_COMMANDS
+
+    heard: list[str] = []
+    with ExitStack() as stack:
+        robot = stack.enter_context(open_session(settings(ident, "robot")))
+        guidance = stack.enter_context(open_session(settings(ident, "guidance")))
+        rprobe = Probe(robot, [ck.robot_queryable(n) for n in ROBOT_COMMANDS])
+        gprobe = Probe(guidance, [ck.guidance_queryable(n) for n in GUIDANCE_COMMANDS])
+        stack.callback(rprobe.close)
+        stack.callback(gprobe.close)
+        # the keys the real services subscribe to (their ACLs declare no other subscriber)
+        for svc, key in ((robot, f"{KEYS.root}/alive/*"), (guidance, f"{KEYS.root}/alive/*"),
+                         (guidance, KEYS.robot_state), (guidance, KEYS.robot_event)):
+            sub = svc.declare_subscriber(key, lambda s: heard.append(str(s.key_expr)))
+            stack.callback(sub.undeclare)
+        endpoints = [ident.endpoints["robot"], ident.endpoints["guidance"]]
+        for cert, pw in CROSSED:
+            with _custom_session(
+                ident, cert, listen__endpoints=[], connect__endpoints=endpoints,
+                transport__auth__usrpwd__user=pw,
+                transport__auth__usrpwd__password=ident.identities[pw].password,
+            ) as s:  # fmt: skip
+                time.sleep(SETTLE_S)
+                token = s.liveliness().declare_token(KEYS.alive(pw))
+                for name in (cert, pw):
+                    s.put(KEYS.alive(name), b"")
+                s.put(KEYS.robot_state, b'{"joints": [0.4242, 0.4242, 0.4242, 0.4242]}')
+                s.put(KEYS.robot_event, b"{}")
+                pending = [s.get(ck.robot_cmd(n, who), payload=b"{}", timeout=DENY_TIMEOUT_S)
+                           for n in ROBOT_COMMANDS for who in (cert, pw)]
+                pending += [s.get(ck.guidance_cmd(n, who), payload=b"{}",
+                                  timeout=DENY_TIMEOUT_S)
+                            for n in GUIDANCE_COMMANDS for who in (cert, pw)]
+                replies = [r for handler in pending for r in handler]
+                assert replies == [], (cert, pw, len(replies))
+                alive = [str(r.ok.key_expr) for svc in (robot, guidance)
+                         for r in svc.liveliness().get(ALIVE_ALL, timeout=1.0)
+                         if r.ok is not None]
+                assert KEYS.alive(pw) not in alive, (cert, pw, alive)
+                token.undeclare()
+            assert rprobe.seen == [] and gprobe.seen == [], (cert, pw)
+            assert heard == [], (cert, pw, heard)
+        # the control: the same calls with a matching certificate and password do get through
+        with open_session(settings(ident, "ws1")) as ws1:
+            time.sleep(SETTLE_S)
+            replies = _get(ws1, ck.robot_cmd("state", "ws1"), timeout_s=3.0)
+            assert len(replies) == 1 and replies[0].ok is not None
+
+            def beat_heard() -> bool:
+                ws1.put(KEYS.alive("ws1"), b"")  # a beat, as a presence sends them
+                return KEYS.alive("ws1") in heard
+
+            wait_for(beat_heard, timeout_s=3.0, what="ws1's beat")
+        assert rprobe.seen == [ck.robot_cmd("state", "ws1")]
+
+        def state_heard() -> bool:  # and the robot's own state reaches guidance
+            robot.put(KEYS.robot_state, b"{}")
+            return KEYS.robot_state in heard
+
+        wait_for(state_heard, timeout_s=3.0, what="the robot's state at guidance")
+
+
 # ---------------------------------------------------------------------------------------------
 # refused at connect
 
