@@ -130,7 +130,6 @@ def test_1_target_outside_limits_refused_nothing_sent_logged(homed: Rig) -> None
 
 
 # 2 ---------------------------------------------------------------------------------------------
-@pytest.mark.slow
 def test_2_every_step_respects_velocity_and_acceleration(homed: Rig) -> None:
     t0 = time.monotonic()
     assert homed.move_and_wait((20, -15, 60, 60))["result"] == "done"
@@ -489,7 +488,6 @@ def _silent_commander(homed: Rig, beats: _Beats) -> None:
         assert all(homed.world.truth(n).state is not ENABLED for n in JOINTS)
 
 
-@pytest.mark.slow
 def test_15_beats_that_ended_before_the_motion_do_not_stop_it(homed: Rig) -> None:
     """A stale beat of the name (an earlier session that had presence) does not stop the
     motion of a later session without presence: that one is left to its token."""
