@@ -103,7 +103,17 @@ class Cia402Drive(Cia402DriveBase):
         self.node.emcy.add_callback(self._emcy)
 
     # ----------------------------------------------------------------- receive side
+    def _check_length(self, pdo: str, data: bytearray, size: int) -> None:
+        """A process-data frame of another length than this master mapped matches no mapping:
+        a protocol error (safety 14), never read as far as it goes (a longer frame's first
+        bytes would pass for a valid statusword and a position)."""
+        if len(data) != size:
+            raise DriverOperationError(
+                f"{self.name}: {pdo} of {len(data)} bytes, mapped {size}", self.node_id
+            )
+
     def _on_tpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._check_length("TPDO1", data, _TPDO1.size)
         sw, pos, mode = _TPDO1.unpack_from(bytes(data))
         try:
             decode_state(sw)
@@ -119,6 +129,7 @@ class Cia402Drive(Cia402DriveBase):
                 self._impossible_sw = sw
 
     def _on_tpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._check_length("TPDO2", data, _TPDO2.size)
         vel, ferr = _TPDO2.unpack_from(bytes(data))
         with self._lock:
             self._tpdo2 = (vel, ferr)

@@ -706,6 +706,15 @@ def test_bad_vector_length_refused(homed: Rig) -> None:
         homed.c.move_joints("test", [0.0, 0.0, 0.0], 1.0, 2.0)
 
 
+def test_14_a_process_data_frame_longer_than_its_mapping_faults(homed: Rig) -> None:
+    """8 bytes on TPDO1 (mapped 7) whose first 7 pass for OPERATION ENABLED and a position far
+    away (CI's hypothesis run drew b75420fcfddbad74): read as far as it went, the loop would
+    have taken the garbage position; it is a frame that matches no mapping, so FAULT."""
+    homed.recorder.send(0x180 + homed.node("rz"), bytes.fromhex("b75420fcfddbad74"))
+    wait_for(lambda: homed.c.mode is RobotMode.FAULT, timeout_s=3.0, what="FAULT")
+    assert any("TPDO1 of 8 bytes, mapped 7" in f.message for f in homed.c.state().faults)
+
+
 def test_14_an_impossible_statusword_is_not_hidden_by_the_next_good_one(homed: Rig) -> None:
     """The garbage frame is followed at once by a well-formed one (as the drive's next TPDO
     would be): the driver latches the impossible statusword, so the loop still faults."""
