@@ -50,7 +50,6 @@ from simulators.cia402.device import (
     DeviceAbort,
     DeviceTruth,
 )
-from simulators.cia402.statemachine import State402
 
 logger = logging.getLogger(__name__)
 
@@ -98,31 +97,15 @@ class SimDriveClosedError(SimDriveError):
 
 
 @dataclasses.dataclass(frozen=True)
-class DriveTruth:
+class DriveTruth(DeviceTruth):
     """Ground truth of one simulated drive (what a test or the sim/ publisher may see): the
-    device's (:class:`~simulators.cia402.device.DeviceTruth`) and the bus side's."""
+    device's (:class:`~simulators.cia402.device.DeviceTruth`, ``time_s`` on time.monotonic())
+    and the bus side's."""
 
     node_id: int
-    time_s: float  # time.monotonic() of the last tick: the instant this state describes
-    position_counts: float  # true motor position, continuous
-    velocity_counts_per_s: float  # true motor velocity
-    encoder_counts: int  # what the drive reports as 0x6064
-    demand_counts: float  # trajectory generator output (0x6062, encoder frame)
-    following_error_counts: int  # 0x60F4
-    state: State402
-    statusword: int
     nmt_state: str
-    mode: int  # 0x6061
-    homed: bool
-    fault_code: int  # 0x603F, 0 = no fault
-    error_history: tuple[int, ...]  # 0x1003, newest first
     emcy_sent: tuple[int, ...]  # every EMCY code put on the bus (0 = error reset)
-    fault_causes: tuple[int, ...]  # persistent causes that block a fault reset
     silent: bool
-    stalled: bool
-    drift_counts_per_s: float
-    limit_switch_counts: float | None
-    refused_commands: int  # controlwords the state machine ignored
     internal_errors: int  # exceptions caught in frame handling or ticks (must stay 0)
 
 
